@@ -1,0 +1,82 @@
+"""Building the :class:`~jaxest.core.types.Steps` a filter scans over, and batching them."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxest.core.types import Array, PyTree, Steps
+
+
+def make_steps(
+    z: Array,
+    *,
+    mask: Array | None = None,
+    u: PyTree = None,
+    t: Array | None = None,
+    dt: Array | float | None = None,
+) -> Steps:
+    """Assemble :class:`Steps` from arrays with a leading time axis T.
+
+    z: (T, m). mask: (T, m) bool, default ``isfinite(z)``. u: input PyTree with leading axis
+    T, default an empty (T, 0) array. t: (T,) step times [s]; dt: (T,) or scalar interval
+    lengths [s]. Given only ``t``, ``dt = diff(t)`` with the first interval equal to the
+    second; given only ``dt``, ``t = cumsum(dt)``; given neither, ``dt = 1``.
+    """
+    z = jnp.asarray(z)
+    T = z.shape[0]
+    mask = jnp.isfinite(z) if mask is None else jnp.asarray(mask, dtype=bool)
+    if u is None:
+        u = jnp.zeros((T, 0), dtype=z.dtype)
+    if t is None:
+        dt = jnp.broadcast_to(jnp.asarray(1.0 if dt is None else dt, z.dtype), (T,))
+        t = jnp.cumsum(dt)
+    else:
+        t = jnp.asarray(t, z.dtype)
+        if dt is None:
+            d = jnp.diff(t)
+            dt = jnp.concatenate([d[:1], d]) if T > 1 else jnp.ones((T,), z.dtype)
+        dt = jnp.broadcast_to(jnp.asarray(dt, z.dtype), (T,))
+    return Steps(z=z, mask=mask, u=u, t=t, dt=dt)
+
+
+def sample_and_hold(steps: Steps) -> Steps:
+    """The thesis's use of a slow sensor in a fast loop: every component repeats its last
+    sample until a new one arrives, and counts as observed from its first sample on.
+
+    This re-uses each sample as if it were new (the thesis's 200 Hz IMU in the 500 Hz loop);
+    the default, masking, uses each sample exactly once.
+    """
+    T = steps.z.shape[0]
+    observed = steps.mask & jnp.isfinite(steps.z)
+    idx = jnp.where(observed, jnp.arange(T)[:, None], -1)
+    last = jax.lax.cummax(idx, axis=0)
+    held = jnp.take_along_axis(steps.z, jnp.maximum(last, 0), axis=0)
+    return steps._replace(z=held, mask=last >= 0)
+
+
+def stack_steps(logs: Sequence[Steps], length: int | None = None) -> tuple[Steps, Array]:
+    """Stack logs of unequal length into one batch (leading axis B), padding at the end.
+
+    Padded rows repeat the log's last row with every mask False, so they are pure
+    predictions that add exactly 0 to the log-likelihood. Returns ``(steps, lengths (B,))``.
+    ``length`` pads to a fixed T (e.g. a bucket size) to avoid recompiling per batch.
+    """
+    lengths = np.array([s.z.shape[0] for s in logs])
+    T = int(lengths.max()) if length is None else int(length)
+    if T < lengths.max():
+        raise ValueError(f"length={T} is shorter than the longest log ({lengths.max()} steps)")
+
+    def pad(s: Steps) -> Steps:
+        n_pad = T - s.z.shape[0]
+        idx = jnp.concatenate([jnp.arange(s.z.shape[0]), jnp.full((n_pad,), s.z.shape[0] - 1)])
+        padded = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], s)
+        valid = (jnp.arange(T) < s.z.shape[0])[:, None]
+        return padded._replace(mask=padded.mask & valid)
+
+    padded = [pad(s) for s in logs]
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *padded)
+    return batch, jnp.asarray(lengths)

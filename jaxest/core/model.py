@@ -1,0 +1,141 @@
+"""State-space models (thesis eq. 3.16) and their autodiff linearisation (eq. 3.19).
+
+A model is a :class:`StateSpaceModel`: two pure functions plus two flags, nothing else. Its
+numbers (robot parameters, contact stiffness, ...) live in a separate ``params`` PyTree that is
+passed to every call, so they can be batched with ``vmap`` and differentiated with ``grad``.
+
+Signatures (``params`` any PyTree, ``x`` (n,), ``u`` the step's input PyTree, ``t`` [s] the
+time at the start of the interval, ``dt`` [s] its length):
+
+=================================  =================================================
+additive process noise (default)   ``transition(params, x, u, t, dt) -> x_next``; the filter
+                                   uses ``x_next + w``, so W = I and costs nothing.
+general process noise              ``transition(params, x, u, t, dt, w) -> x_next`` with
+                                   ``w`` of shape (nw,) = ``Q.shape[:1]``.
+additive measurement noise         ``observation(params, x, u, t) -> z`` and ``z + v``.
+general measurement noise          ``observation(params, x, u, t, v) -> z``.
+=================================  =================================================
+
+With ``transition_has_aux=True`` the transition returns ``(x_next, aux)``; ``aux`` (any
+PyTree, e.g. the iteration count of an implicit integrator) is collected per step by the
+filter and not differentiated.
+
+The model is registered as a PyTree with no leaves, so it can be passed straight through
+``jax.jit`` and ``jax.vmap`` (with ``in_axes=None``) like any other argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from jaxest.core.types import Array, Linearization, PyTree
+
+
+@dataclasses.dataclass(frozen=True)
+class StateSpaceModel:
+    """The functions of eq. 3.16: ``x_k = f(x_{k-1}, u, w, t)`` and ``z_k = h(x_k, v, u, t)``.
+
+    See the module docstring for the signatures the flags select.
+    """
+
+    transition: Callable[..., PyTree]
+    observation: Callable[..., Array]
+    additive_process_noise: bool = True
+    additive_measurement_noise: bool = True
+    transition_has_aux: bool = False
+
+
+jax.tree_util.register_dataclass(
+    StateSpaceModel,
+    data_fields=[],
+    meta_fields=[
+        "transition",
+        "observation",
+        "additive_process_noise",
+        "additive_measurement_noise",
+        "transition_has_aux",
+    ],
+)
+
+
+def _split_aux(model: StateSpaceModel, out: PyTree) -> tuple[Array, PyTree]:
+    return out if model.transition_has_aux else (out, None)
+
+
+def transition_and_jacobians(
+    model: StateSpaceModel, params: PyTree, x: Array, u: PyTree, t: Array, dt: Array, nw: int
+) -> tuple[Array, Array, Array | None, PyTree]:
+    """Evaluate the noise-free transition and its Jacobians in one forward-mode pass.
+
+    Returns ``(x_next, A, W, aux)`` with x_next (n,), A = df/dx (n, n), W = df/dw (n, nw)
+    or ``None`` for additive noise (W = I, never formed), and the transition's aux output.
+    """
+    if model.additive_process_noise:
+
+        def fx(x_):
+            x_next, aux = _split_aux(model, model.transition(params, x_, u, t, dt))
+            return x_next, (x_next, aux)
+
+        A, (x_next, aux) = jax.jacfwd(fx, has_aux=True)(x)
+        return x_next, A, None, aux
+
+    def fxw(x_, w_):
+        x_next, aux = _split_aux(model, model.transition(params, x_, u, t, dt, w_))
+        return x_next, (x_next, aux)
+
+    w0 = jnp.zeros((nw,), dtype=x.dtype)
+    (A, W), (x_next, aux) = jax.jacfwd(fxw, argnums=(0, 1), has_aux=True)(x, w0)
+    return x_next, A, W, aux
+
+
+def observation_and_jacobians(
+    model: StateSpaceModel, params: PyTree, x: Array, u: PyTree, t: Array, nv: int
+) -> tuple[Array, Array, Array | None]:
+    """Evaluate the noise-free measurement ``h(x)`` with Z = dh/dx (m, n) and V = dh/dv
+    (m, nv), or ``None`` for additive noise."""
+    if model.additive_measurement_noise:
+
+        def hx(x_):
+            z = model.observation(params, x_, u, t)
+            return z, z
+
+        Z, z = jax.jacfwd(hx, has_aux=True)(x)
+        return z, Z, None
+
+    def hxv(x_, v_):
+        z = model.observation(params, x_, u, t, v_)
+        return z, z
+
+    v0 = jnp.zeros((nv,), dtype=x.dtype)
+    (Z, V), z = jax.jacfwd(hxv, argnums=(0, 1), has_aux=True)(x, v0)
+    return z, Z, V
+
+
+def linearize(
+    model: StateSpaceModel,
+    params: PyTree,
+    x: Array,
+    u: PyTree,
+    t: Array,
+    dt: Array,
+    *,
+    nw: int | None = None,
+    nv: int | None = None,
+) -> Linearization:
+    """All four matrices of eq. 3.19 at one operating point, by autodiff.
+
+    ``A, W`` are taken at ``(x, u, t, dt)`` and ``Z, V`` at the same ``x`` (pass the predicted
+    state for the thesis's choice). For additive noise ``W``/``V`` are identities; for general
+    noise pass ``nw``/``nv`` (the lengths of ``w``/``v``).
+    """
+    n = x.shape[-1]
+    _, A, W, _ = transition_and_jacobians(model, params, x, u, t, dt, nw or n)
+    z, Z, V = observation_and_jacobians(model, params, x, u, t, nv or 0)
+    m = z.shape[-1]
+    W = jnp.eye(n, dtype=x.dtype) if W is None else W
+    V = jnp.eye(m, dtype=x.dtype) if V is None else V
+    return Linearization(A=A, W=W, Z=Z, V=V)

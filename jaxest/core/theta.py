@@ -1,0 +1,248 @@
+"""One-step theta method for continuous-time models (thesis eq. 2.14-2.22), differentiable.
+
+For ``dx/dt = f_t(params, x, u, t)`` with ``u`` held over the step (eq. 2.16),
+
+    x_{k+1} = x_k + dt * (theta * f_t(x_{k+1}, u_k, t_k + dt) + (1 - theta) * f_t(x_k, u_k, t_k))
+
+theta = 0 is explicit Euler (eq. 2.21), 1/2 the trapezoidal rule, 1 implicit Euler. For
+theta > 0 the step is implicit and is solved either by the thesis's fixed-point iteration
+(eq. 2.17-2.18; converges only while ``theta * dt * |lambda| < 1`` for the Jacobian's
+eigenvalues lambda, so it diverges on stiff stance contact) or by Newton's method with the
+autodiff Jacobian (converges on stiff problems, one iteration for linear ones). Both stop when
+``||x^{m+1} - x^m||_2 <= tol`` or after ``max_iter`` iterations and report what happened in a
+:class:`ThetaInfo` (status values instead of exceptions, usable inside ``jit``).
+
+Linearisation. The thesis had to linearise explicit Euler even when it predicted with the
+implicit step (eq. 3.20/3.21). Here the derivative of the step that is actually taken is
+available, for any argument (state, inputs, params, t, dt):
+
+- ``"implicit"`` (default): implicit-function theorem at the converged point,
+  ``dx_{k+1} = (I - theta dt J(x_{k+1}))^{-1} (dG/dp) dp``; exact when the solve converged,
+  costs one n x n solve, works in forward and reverse mode.
+- ``"unrolled"``: autodiff through ``max_iter`` iterations (those after convergence leave the
+  iterate unchanged); always runs all iterations.
+- ``"explicit"``: the thesis's choice, eq. 3.21: the derivative of the explicit Euler step
+  ``I + dt df/dx`` at x_k, whatever step the mean took.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Callable, Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxest.core.types import Array, PyTree
+
+Solver = Literal["fixed_point", "newton"]
+LinearizationMode = Literal["implicit", "unrolled", "explicit"]
+
+
+class ThetaConfig(NamedTuple):
+    """Static settings of the theta method (hashable; thesis table 2.1 for the simulator:
+    theta=0.5, tol=1e-4, max_iter=5 with the fixed-point solver; table F.3: theta=0).
+
+    line_search: Newton only; the number of step halvings tried per iteration when the full
+    step does not lower the residual (0 = plain Newton). Contact laws that switch within a
+    fraction of a millimetre make plain Newton cycle; backtracking restores convergence.
+    """
+
+    theta: float = 0.5
+    solver: Solver = "newton"
+    tol: float = 1e-10
+    max_iter: int = 20
+    linearization: LinearizationMode = "implicit"
+    line_search: int = 4
+
+
+class ThetaInfo(NamedTuple):
+    """What one implicit step did (all scalars, stacked over time by the filter).
+
+    iterations: () int32, iterations performed (0 for explicit Euler).
+    converged:  () bool, last update norm <= tol (True for explicit Euler).
+    step_norm:  () float, length of the last (full, undamped) update.
+    residual:   () float, ||G(x_{k+1})||_2, the defect of eq. 2.16 at the returned point.
+    """
+
+    iterations: Array
+    converged: Array
+    step_norm: Array
+    residual: Array
+
+
+def _residual(f_t, theta, y, params, x, u, t, dt):
+    """G(y) of eq. 2.16; zero at the solution."""
+    rhs = theta * f_t(params, y, u, t + dt) + (1.0 - theta) * f_t(params, x, u, t)
+    return y - x - dt * rhs
+
+
+def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
+    """``advance(y_m) -> (y_{m+1}, norm)`` for the configured solver; ``norm`` is the length of
+    the full (undamped) update, the quantity compared with ``tol``."""
+    theta = cfg.theta
+
+    if cfg.solver == "fixed_point":
+
+        def advance(y):  # eq. 2.18
+            y_new = x + dt * (theta * f_t(params, y, u, t + dt) + (1.0 - theta) * f0)
+            return y_new, jnp.linalg.norm(y_new - y)
+
+    elif cfg.solver == "newton":
+        alphas = 0.5 ** jnp.arange(cfg.line_search + 1, dtype=x.dtype)
+
+        def G(y_):
+            rhs = theta * f_t(params, y_, u, t + dt) + (1.0 - theta) * f0
+            return y_ - x - dt * rhs
+
+        def advance(y):
+            g, J = G(y), jax.jacfwd(G)(y)
+            delta = -jnp.linalg.solve(J, g)
+            if cfg.line_search == 0:
+                return y + delta, jnp.linalg.norm(delta)
+            # Backtracking: the first of 1, 1/2, 1/4, ... that lowers ||G|| (else the last).
+            trial = jax.vmap(lambda a: jnp.linalg.norm(G(y + a * delta)))(alphas)
+            ok = trial < jnp.linalg.norm(g)
+            alpha = alphas[jnp.where(jnp.any(ok), jnp.argmax(ok), alphas.shape[0] - 1)]
+            return y + alpha * delta, jnp.linalg.norm(delta)
+
+    else:
+        raise ValueError(f"unknown theta solver {cfg.solver!r}: use 'fixed_point' or 'newton'")
+    return advance
+
+
+def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
+    """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, info as floats)."""
+    f0 = f_t(params, x, u, t)
+    advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
+
+    def cond(state):
+        _, it, norm = state
+        return (it < cfg.max_iter) & (norm > cfg.tol) & ~jnp.isnan(norm)
+
+    def body(state):
+        y, it, _ = state
+        y_new, norm = advance(y)
+        return y_new, it + 1, norm
+
+    init = (x, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, x.dtype))
+    y, it, norm = jax.lax.while_loop(cond, body, init)
+    return y, it, norm
+
+
+def _solve_unrolled(f_t, cfg: ThetaConfig, params, x, u, t, dt):
+    """Fixed max_iter iterations, freezing the iterate once converged (differentiable)."""
+    f0 = f_t(params, x, u, t)
+    advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
+
+    def body(state, _):
+        y, it, norm = state
+        active = (norm > cfg.tol) & ~jnp.isnan(norm)
+        y_new, new_norm = advance(y)
+        return (
+            jnp.where(active, y_new, y),
+            it + active.astype(jnp.int32),
+            jnp.where(active, new_norm, norm),
+        ), None
+
+    init = (x, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, x.dtype))
+    (y, it, norm), _ = jax.lax.scan(body, init, None, length=cfg.max_iter)
+    return y, it, norm
+
+
+def _solve_with_stats(f_t, cfg, params, x, u, t, dt):
+    """The while-loop solve, returning ``(y, stats)`` with stats = (iterations, step norm)
+    as floats so that a custom derivative rule can give them zero tangents."""
+    y, it, norm = _solve_while(f_t, cfg, params, x, u, t, dt)
+    return y, jnp.stack([it.astype(y.dtype), norm])
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _solve_implicit(f_t, cfg, params, x, u, t, dt):
+    return _solve_with_stats(f_t, cfg, params, x, u, t, dt)
+
+
+@_solve_implicit.defjvp
+def _solve_implicit_jvp(f_t, cfg, primals, tangents):
+    y, stats = _solve_implicit(f_t, cfg, *primals)
+    G = partial(_residual, f_t, cfg.theta)
+    _, dG = jax.jvp(lambda *p: G(y, *p), primals, tangents)  # dG/dp . dp at fixed y
+    J = jax.jacfwd(lambda y_: G(y_, *primals))(y)  # I - theta dt df/dx (y)
+    return (y, stats), (-jnp.linalg.solve(J, dG), jnp.zeros_like(stats))
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _solve_explicit_tangent(f_t, cfg, params, x, u, t, dt):
+    return _solve_with_stats(f_t, cfg, params, x, u, t, dt)
+
+
+@_solve_explicit_tangent.defjvp
+def _solve_explicit_tangent_jvp(f_t, cfg, primals, tangents):
+    y, stats = _solve_explicit_tangent(f_t, cfg, *primals)
+
+    def euler(params, x, u, t, dt):  # eq. 2.21
+        return x + dt * f_t(params, x, u, t)
+
+    _, dy = jax.jvp(euler, primals, tangents)
+    return (y, stats), (dy, jnp.zeros_like(stats))
+
+
+def theta_step(
+    f_t: Callable[..., Array],
+    params: PyTree,
+    x: Array,
+    u: PyTree,
+    t: Array,
+    dt: Array,
+    config: ThetaConfig = ThetaConfig(),
+) -> tuple[Array, ThetaInfo]:
+    """Advance ``dx/dt = f_t(params, x, u, t)`` by one theta-method step.
+
+    x: (n,) state at time t [s]; dt: step length [s]; u held constant over the step.
+    Returns ``(x_next (n,), ThetaInfo)``. Differentiable in every argument; which derivative
+    is taken is ``config.linearization`` (see the module docstring).
+    """
+    x = jnp.asarray(x)
+    if config.theta == 0.0:
+        y = x + dt * f_t(params, x, u, t)
+        zero = jnp.zeros((), x.dtype)
+        info = ThetaInfo(jnp.asarray(0, jnp.int32), jnp.asarray(True), zero, zero)
+        return y, info
+
+    if config.linearization == "unrolled":
+        y, it, norm = _solve_unrolled(f_t, config, params, x, u, t, dt)
+    elif config.linearization in ("implicit", "explicit"):
+        solve = _solve_implicit if config.linearization == "implicit" else _solve_explicit_tangent
+        y, stats = solve(f_t, config, params, x, u, t, dt)
+        stats = jax.lax.stop_gradient(stats)
+        it, norm = stats[0].astype(jnp.int32), stats[1]
+    else:
+        raise ValueError(
+            f"unknown linearization {config.linearization!r}: "
+            "use 'implicit', 'unrolled' or 'explicit'"
+        )
+    residual = jnp.linalg.norm(
+        jax.lax.stop_gradient(_residual(f_t, config.theta, y, params, x, u, t, dt))
+    )
+    info = ThetaInfo(it, norm <= config.tol, jax.lax.stop_gradient(norm), residual)
+    return y, info
+
+
+def discretize(
+    f_t: Callable[..., Array],
+    config: ThetaConfig = ThetaConfig(),
+    *,
+    with_info: bool = False,
+) -> Callable[..., PyTree]:
+    """Turn a continuous-time model into a transition for :class:`StateSpaceModel`.
+
+    Returns ``transition(params, x, u, t, dt) -> x_next`` or, with ``with_info=True``,
+    ``-> (x_next, ThetaInfo)`` for a model built with ``transition_has_aux=True`` (the filter
+    then reports iteration counts and convergence per step in ``FilterResult.aux``).
+    """
+
+    def transition(params, x, u, t, dt):
+        y, info = theta_step(f_t, params, x, u, t, dt, config)
+        return (y, info) if with_info else y
+
+    return transition

@@ -1,0 +1,173 @@
+"""Autodiff linearisation against finite differences, and masking semantics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxest import examples as ex
+from jaxest.core import (
+    Gaussian,
+    Noise,
+    StateSpaceModel,
+    ThetaConfig,
+    filter,
+    linearize,
+    make_steps,
+    predict,
+    sample_and_hold,
+    stack_steps,
+    update,
+)
+
+
+def central_jacobian(fun, x, eps=1e-6):
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d[i] = eps
+        cols.append((np.asarray(fun(x + d)) - np.asarray(fun(x - d))) / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+# A nonlinear model with non-additive noise in both equations (W, V are not identities).
+def f_general(p, x, u, t, dt, w):
+    a, b = p
+    return jnp.stack(
+        [
+            x[0] + dt * x[1] * (1.0 + w[0]),
+            x[1] + dt * (-a * jnp.sin(x[0]) - b * x[1] ** 3 + u[0]) + jnp.tanh(x[2]) * w[1],
+            0.9 * x[2] + 0.1 * jnp.cos(x[0] * x[1]) + w[0] * w[1] + 0.3 * w[1],
+        ]
+    )
+
+
+def h_general(p, x, u, t, v):
+    return jnp.stack([jnp.sin(x[0]) * jnp.exp(v[0]), x[1] * x[2] + v[1] * (1 + x[0] ** 2)])
+
+
+GENERAL = StateSpaceModel(f_general, h_general, False, False)
+P_GEN = (jnp.asarray(9.81), jnp.asarray(0.3))
+
+
+def test_linearize_matches_finite_differences_general_noise():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = rng.normal(size=3)
+        u = jnp.asarray(rng.normal(size=1))
+        lin = linearize(GENERAL, P_GEN, jnp.asarray(x), u, 0.0, 0.01, nw=2, nv=2)
+        w0, v0 = np.zeros(2), np.zeros(2)
+        A = central_jacobian(lambda x_: f_general(P_GEN, x_, u, 0.0, 0.01, w0), x)
+        W = central_jacobian(lambda w_: f_general(P_GEN, x, u, 0.0, 0.01, w_), w0)
+        Z = central_jacobian(lambda x_: h_general(P_GEN, x_, u, 0.0, v0), x)
+        V = central_jacobian(lambda v_: h_general(P_GEN, x, u, 0.0, v_), v0)
+        for got, want in ((lin.A, A), (lin.W, W), (lin.Z, Z), (lin.V, V)):
+            np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-8)
+
+
+def test_general_noise_prediction_uses_W_Q_W():
+    x = jnp.array([0.3, -0.2, 0.5])
+    P = jnp.diag(jnp.array([0.1, 0.2, 0.3]))
+    Q = jnp.array([[0.04, 0.01], [0.01, 0.09]])
+    noise = Noise(Q, jnp.eye(2) * 0.01)
+    u = jnp.array([0.1])
+    pred, A, _ = predict(GENERAL, P_GEN, noise, Gaussian(x, P), u, 0.0, 0.01)
+    lin = linearize(GENERAL, P_GEN, x, u, 0.0, 0.01, nw=2, nv=2)
+    want = lin.A @ P @ lin.A.T + lin.W @ Q @ lin.W.T
+    np.testing.assert_allclose(pred.cov, want, rtol=1e-14, atol=1e-16)
+    np.testing.assert_allclose(pred.mean, f_general(P_GEN, x, u, 0.0, 0.01, jnp.zeros(2)))
+
+
+@pytest.mark.parametrize("linearization", ["implicit", "unrolled", "explicit"])
+def test_body_transition_jacobian_matches_finite_differences(linearization):
+    """The EKF's A for the implicit (theta = 1, Newton) body step is the derivative of the
+    step actually taken (implicit/unrolled) or, for 'explicit', I + dt df/dx (eq. 3.21)."""
+    cfg = ThetaConfig(theta=1.0, solver="newton", tol=1e-13, max_iter=40,
+                      linearization=linearization)
+    model = ex.body_model(cfg)
+    p = ex.BODY_PARAMS
+    x = ex.body_equilibrium() + jnp.array([0.01, -0.0005, 0.0, 0.05, -0.02, 0.03])
+    u = jnp.array([20.0, -10.0])
+    dt = 0.002
+    lin = linearize(model, p, x, u, 0.0, dt)
+    if linearization == "explicit":
+        J = central_jacobian(lambda x_: ex.body_dynamics(p, x_, u, 0.0), np.asarray(x))
+        want = np.eye(6) + dt * J
+    else:
+        want = central_jacobian(lambda x_: model.transition(p, x_, u, 0.0, dt), np.asarray(x))
+    np.testing.assert_allclose(lin.A, want, rtol=1e-5, atol=1e-6)
+
+
+def test_masked_step_is_exactly_a_prediction():
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(0), n=4, m=3, p=2)
+    u = jnp.array([0.3, -1.0])
+    pred, _, _ = jax.jit(predict, static_argnums=0)(
+        ex.LINEAR_MODEL, params, noise, prior, u, 0.0, 0.002
+    )
+    z = jnp.array([jnp.nan, 1.0, 2.0])  # masked entries may hold anything
+    post, e, S, ll, nobs = jax.jit(update, static_argnums=0)(
+        ex.LINEAR_MODEL, params, noise, pred, z, jnp.zeros(3, bool), u, 0.002
+    )
+    assert np.array_equal(np.asarray(post.mean), np.asarray(pred.mean))
+    assert np.array_equal(np.asarray(post.cov), np.asarray(pred.cov))
+    assert float(ll) == 0.0 and int(nobs) == 0
+    assert np.all(np.asarray(e) == 0.0)
+
+
+def test_fully_masked_log_is_a_pure_prediction_run():
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(1), n=4, m=3, p=2)
+    steps, _ = ex.simulate_linear(jax.random.PRNGKey(2), params, noise, prior, T=50)
+    res = jax.jit(filter)(ex.LINEAR_MODEL, params, noise, prior,
+                          steps._replace(mask=jnp.zeros_like(steps.mask)))
+    x, P = np.asarray(prior.mean), np.asarray(prior.cov)
+    F, B = np.asarray(params.F), np.asarray(params.B)
+    for k in range(50):
+        x = F @ x + B @ np.asarray(steps.u[k])
+        P = F @ P @ F.T + np.asarray(noise.Q)
+    np.testing.assert_allclose(res.filtered.mean[-1], x, rtol=1e-12)
+    np.testing.assert_allclose(res.filtered.cov[-1], P, rtol=1e-12)
+    assert np.array_equal(np.asarray(res.filtered.mean), np.asarray(res.predicted.mean))
+    assert float(res.total_log_likelihood) == 0.0
+
+
+def test_nonfinite_samples_are_skipped():
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(5), n=4, m=3, p=2)
+    steps, _ = ex.simulate_linear(jax.random.PRNGKey(6), params, noise, prior, T=40)
+    z = np.asarray(steps.z).copy()
+    z[5, 1] = np.nan
+    z[9, :] = np.inf
+    mask = np.ones(z.shape, bool)
+    mask[5, 1] = False
+    mask[9, :] = False
+    a = filter(ex.LINEAR_MODEL, params, noise, prior, steps._replace(z=jnp.asarray(z)))
+    b = filter(ex.LINEAR_MODEL, params, noise, prior,
+               steps._replace(mask=jnp.asarray(mask)))
+    np.testing.assert_array_equal(a.filtered.mean, b.filtered.mean)
+    assert int(a.num_observed[5]) == 2 and int(a.num_observed[9]) == 0
+    assert np.all(np.isfinite(np.asarray(a.filtered.mean)))
+
+
+def test_sample_and_hold_repeats_last_sample():
+    z = jnp.array([[1.0, 10.0], [2.0, 20.0], [3.0, 30.0], [4.0, 40.0]])
+    mask = jnp.array([[False, True], [True, False], [False, False], [True, True]])
+    held = sample_and_hold(make_steps(z, mask=mask))
+    np.testing.assert_array_equal(held.mask, [[False, True], [True, True], [True, True],
+                                              [True, True]])
+    np.testing.assert_array_equal(held.z[1:], [[2.0, 10.0], [2.0, 10.0], [4.0, 40.0]])
+
+
+def test_stack_steps_padding_changes_nothing():
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(7), n=4, m=3, p=2)
+    logs = [ex.simulate_linear(jax.random.PRNGKey(10 + i), params, noise, prior, T=T)[0]
+            for i, T in enumerate((30, 45, 20))]
+    batch, lengths = stack_steps(logs, length=50)
+    assert batch.z.shape == (3, 50, 3)
+    res = jax.vmap(filter, in_axes=(None, None, None, None, 0))(
+        ex.LINEAR_MODEL, params, noise, prior, batch)
+    for i, s in enumerate(logs):
+        single = filter(ex.LINEAR_MODEL, params, noise, prior, s)
+        T = int(lengths[i])
+        np.testing.assert_allclose(res.filtered.mean[i, :T], single.filtered.mean, rtol=1e-12)
+        np.testing.assert_allclose(res.total_log_likelihood[i], single.total_log_likelihood,
+                                   rtol=1e-12)

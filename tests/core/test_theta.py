@@ -1,0 +1,109 @@
+"""The theta method (eq. 2.14-2.19): stiffness, solvers, and the derivative of the step taken."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxest.core import ThetaConfig, theta_step
+
+LAM = -3.5e4  # the stance friction's velocity Jacobian the brief quotes [1/s]
+DT = 0.002    # the 500 Hz control step [s]
+
+
+def linear_rhs(p, x, u, t):
+    return p * x + u
+
+
+def pendulum_rhs(p, x, u, t):
+    return jnp.stack([x[1], -p * jnp.sin(x[0]) - 0.1 * x[1] + u])
+
+
+def run(cfg, steps=20, x0=1.0):
+    step = jax.jit(lambda x: theta_step(linear_rhs, jnp.asarray(LAM), x, 0.0, 0.0, DT, cfg))
+    x = jnp.array([x0])
+    infos = []
+    for _ in range(steps):
+        x, info = step(x)
+        infos.append(info)
+    return float(x[0]), infos
+
+
+def test_explicit_euler_diverges_on_stiff_contact():
+    x, _ = run(ThetaConfig(theta=0.0), steps=10)
+    assert abs(x) > 1e15  # |1 + dt lambda| = 69 per step
+
+
+def test_fixed_point_iteration_fails_to_converge_in_stance():
+    _, infos = run(ThetaConfig(theta=0.5, solver="fixed_point", tol=1e-4, max_iter=5), steps=1)
+    assert not bool(infos[0].converged)
+    assert int(infos[0].iterations) == 5
+    assert float(infos[0].step_norm) > 1e4  # contraction factor theta dt |lambda| = 35
+
+
+@pytest.mark.parametrize("theta,amp", [(0.5, (1 + DT * LAM / 2) / (1 - DT * LAM / 2)),
+                                       (1.0, 1 / (1 - DT * LAM))])
+def test_newton_converges_and_is_stable(theta, amp):
+    x, infos = run(ThetaConfig(theta=theta, solver="newton", tol=1e-12), steps=20)
+    assert all(bool(i.converged) for i in infos)
+    assert max(int(i.iterations) for i in infos) <= 2  # linear problem: one step + check
+    np.testing.assert_allclose(x, amp**20, rtol=1e-9)
+
+
+def test_fixed_point_converges_on_non_stiff_model_with_thesis_settings():
+    cfg = ThetaConfig(theta=0.5, solver="fixed_point", tol=1e-4, max_iter=5)
+    y, info = theta_step(pendulum_rhs, jnp.asarray(9.81), jnp.array([0.5, 0.0]), 0.0, 0.0,
+                         DT, cfg)
+    assert bool(info.converged) and int(info.iterations) <= 3
+    ref, _ = theta_step(pendulum_rhs, jnp.asarray(9.81), jnp.array([0.5, 0.0]), 0.0, 0.0, DT,
+                        ThetaConfig(theta=0.5, tol=1e-14))
+    np.testing.assert_allclose(y, ref, atol=1e-6)  # stopped at tol = 1e-4 on the update
+
+
+@pytest.mark.parametrize("linearization", ["implicit", "unrolled"])
+@pytest.mark.parametrize("theta", [0.5, 1.0])
+def test_derivative_of_the_implicit_step_matches_finite_differences(theta, linearization):
+    cfg = ThetaConfig(theta=theta, tol=1e-14, max_iter=50, linearization=linearization)
+    dt = 0.05  # a large step so that the implicit and explicit derivatives differ clearly
+
+    def step(p, x, u):
+        return theta_step(pendulum_rhs, p, x, u, 0.0, dt, cfg)[0]
+
+    p, x, u = jnp.asarray(9.81), jnp.array([0.7, -0.4]), jnp.asarray(0.3)
+    jp, jx, ju = jax.jacfwd(step, argnums=(0, 1, 2))(p, x, u)
+    eps = 1e-6
+    fd_x = np.stack([(step(p, x + eps * e, u) - step(p, x - eps * e, u)) / (2 * eps)
+                     for e in jnp.eye(2)], axis=1)
+    fd_p = (step(p + eps, x, u) - step(p - eps, x, u)) / (2 * eps)
+    fd_u = (step(p, x, u + eps) - step(p, x, u - eps)) / (2 * eps)
+    np.testing.assert_allclose(jx, fd_x, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(jp, fd_p, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(ju, fd_u, rtol=1e-7, atol=1e-9)
+    # reverse mode gives the same
+    gx = jax.grad(lambda x_: step(p, x_, u)[0])(x)
+    np.testing.assert_allclose(gx, jx[0], rtol=1e-10)
+    # and it is not the thesis's explicit-Euler linearisation (eq. 3.21)
+    explicit = np.eye(2) + dt * np.asarray(jax.jacfwd(pendulum_rhs, argnums=1)(p, x, u, 0.0))
+    assert np.max(np.abs(np.asarray(jx) - explicit)) > 1e-3
+
+
+def test_explicit_linearization_reproduces_eq_3_21():
+    cfg = ThetaConfig(theta=1.0, tol=1e-14, linearization="explicit")
+    p, x, u = jnp.asarray(9.81), jnp.array([0.7, -0.4]), jnp.asarray(0.3)
+    A = jax.jacfwd(lambda x_: theta_step(pendulum_rhs, p, x_, u, 0.0, 0.05, cfg)[0])(x)
+    J = jax.jacfwd(pendulum_rhs, argnums=1)(p, x, u, 0.0)
+    np.testing.assert_allclose(A, np.eye(2) + 0.05 * np.asarray(J), rtol=1e-14)
+    y, _ = theta_step(pendulum_rhs, p, x, u, 0.0, 0.05, cfg)
+    y_impl, _ = theta_step(pendulum_rhs, p, x, u, 0.0, 0.05, cfg._replace(linearization="implicit"))
+    np.testing.assert_allclose(y, y_impl, rtol=1e-14)  # same mean, different linearisation
+
+
+def test_vmap_over_steps_with_different_iteration_counts():
+    cfg = ThetaConfig(theta=1.0, tol=1e-12)
+    xs = jnp.array([[0.1, 0.0], [2.5, 3.0], [-1.0, 0.5]])
+    f = jax.vmap(lambda x: theta_step(pendulum_rhs, jnp.asarray(9.81), x, 0.0, 0.0, 0.05, cfg))
+    ys, infos = jax.jit(f)(xs)
+    for x, y in zip(xs, ys):
+        y1, _ = theta_step(pendulum_rhs, jnp.asarray(9.81), x, 0.0, 0.0, 0.05, cfg)
+        np.testing.assert_allclose(y, y1, rtol=1e-12)
+    assert bool(jnp.all(infos.converged))
