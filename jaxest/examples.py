@@ -160,25 +160,14 @@ def body_equilibrium(p: BodyParams = BODY_PARAMS) -> Array:
     return jnp.array([0.0, p.lever - pen, 0.0, 0.0, 0.0, 0.0])
 
 
-def simulate_body(
-    key: Array,
-    T: int = 1000,
-    dt: float = 0.002,
-    p: BodyParams = BODY_PARAMS,
-    meas_std: Array = jnp.array([0.01, 0.05, 0.05, 0.05]),
-    every: int = 1,
-):
-    """Simulate the body under random pushes with a finely sub-stepped implicit integrator.
+_FINE = ThetaConfig(theta=1.0, solver="newton", tol=1e-12, max_iter=30)
 
-    Measurements arrive every ``every`` steps (others masked). Returns ``(steps, truth (T, 6),
-    noise)`` where ``noise`` is a reasonable filter tuning for these data.
-    """
-    kf, kv = jax.random.split(key)
-    forces = 30.0 * jax.random.normal(kf, (T, 2))
-    forces = jnp.cumsum(forces, axis=0) * 0.02  # slowly varying push
-    fine = ThetaConfig(theta=1.0, solver="newton", tol=1e-12, max_iter=30)
+
+@jax.jit
+def _body_truth(p: BodyParams, forces: Array, dt: Array) -> Array:
+    """(T, 6) trajectory from rest under (T, 2) forces: implicit Euler, 4 substeps a step."""
     sub = 4
-    step_fine = discretize(body_dynamics, fine)
+    step_fine = discretize(body_dynamics, _FINE)
 
     def body(x, u):
         def inner(x_, _):
@@ -188,8 +177,42 @@ def simulate_body(
         return x, x
 
     _, xs = jax.lax.scan(body, body_equilibrium(p), forces)
+    return xs
+
+
+def rate_mask(T: int, loop_hz: float = 500.0, sensor_hz: float = 200.0) -> Array:
+    """(T,) bool: True at the loop steps that receive a sample of a slower sensor.
+
+    A sample at time j / sensor_hz belongs to the last loop step at or before it (the rule of
+    the log format), e.g. a 200 Hz IMU in a 500 Hz loop fills 2 of every 5 steps.
+    """
+    j = jnp.arange(int(T * sensor_hz / loop_hz) + 2)
+    k = jnp.floor(j * loop_hz / sensor_hz + 1e-9).astype(jnp.int32)
+    return jnp.zeros((T,), bool).at[k].set(True, mode="drop")
+
+
+def simulate_body(
+    key: Array,
+    T: int = 1000,
+    dt: float = 0.002,
+    p: BodyParams = BODY_PARAMS,
+    meas_std: Array = jnp.array([0.01, 0.05, 0.05, 0.05]),
+    every: int = 1,
+    mask: Array | None = None,
+):
+    """Simulate the body under random pushes with a finely sub-stepped implicit integrator.
+
+    Measurements arrive every ``every`` steps, or where the (T,) ``mask`` is True (others
+    masked). Returns ``(steps, truth (T, 6), noise)`` where ``noise`` is a reasonable filter
+    tuning for these data.
+    """
+    kf, kv = jax.random.split(key)
+    forces = 30.0 * jax.random.normal(kf, (T, 2))
+    forces = jnp.cumsum(forces, axis=0) * 0.02  # slowly varying push
+    xs = _body_truth(p, forces, jnp.asarray(dt))
     z = xs[:, jnp.array([0, 3, 4, 5])] + meas_std * jax.random.normal(kv, (T, 4))
-    mask = jnp.broadcast_to((jnp.arange(T) % every == 0)[:, None], z.shape)
+    rows = (jnp.arange(T) % every == 0) if mask is None else jnp.asarray(mask, bool)
+    mask = jnp.broadcast_to(rows[:, None], z.shape)
     steps = make_steps(z, mask=mask, u=forces, dt=dt)
     noise = Noise(Q=jnp.diag(jnp.array([1e-8, 1e-8, 1e-8, 1e-3, 1e-3, 1e-3])),
                   R=jnp.diag(meas_std**2))

@@ -131,6 +131,15 @@ def update(
     return Gaussian(x_post, P_post), e, S, ll, num_observed
 
 
+def prepare_row(
+    model: StateSpaceModel, params: PyTree, x_prev: Array, x_pred: Array, row: Steps
+) -> Steps:
+    """Apply the model's ``prepare_update`` hook (if any) to one row of data."""
+    if model.prepare_update is None:
+        return row
+    return model.prepare_update(params, x_prev, x_pred, row)
+
+
 def step(
     model: StateSpaceModel,
     params: PyTree,
@@ -146,6 +155,7 @@ def step(
     predicted, A, aux = predict(
         model, params, noise, belief, row.u, row.t - row.dt, row.dt
     )
+    row = prepare_row(model, params, belief.mean, predicted.mean, row)
     posterior, e, S, ll, nobs = update(
         model, params, noise, predicted, row.z, row.mask, row.u, row.t
     )

@@ -20,6 +20,13 @@ With ``transition_has_aux=True`` the transition returns ``(x_next, aux)``; ``aux
 PyTree, e.g. the iteration count of an implicit integrator) is collected per step by the
 filter and not differentiated.
 
+``prepare_update(params, x_prev, x_pred, row) -> row``, if given, runs between prediction and
+update with the previous posterior mean ``x_prev`` (n,) and the predicted mean ``x_pred`` (n,)
+and may replace the row's ``z``, ``mask`` or ``u``. It serves measurements that are built
+from the last estimate, such as the thesis's integrated IMU accelerations z_full (eq. 3.34 to
+3.36, "integrate from the last estimate"), or a measurement function linearised at the
+previous estimate (eq. 3.32/3.33).
+
 The model is registered as a PyTree with no leaves, so it can be passed straight through
 ``jax.jit`` and ``jax.vmap`` (with ``in_axes=None``) like any other argument.
 """
@@ -47,6 +54,7 @@ class StateSpaceModel:
     additive_process_noise: bool = True
     additive_measurement_noise: bool = True
     transition_has_aux: bool = False
+    prepare_update: Callable[..., PyTree] | None = None
 
 
 jax.tree_util.register_dataclass(
@@ -58,6 +66,7 @@ jax.tree_util.register_dataclass(
         "additive_process_noise",
         "additive_measurement_noise",
         "transition_has_aux",
+        "prepare_update",
     ],
 )
 

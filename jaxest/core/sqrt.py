@@ -18,6 +18,7 @@ from jaxest.core.ekf import (
     gaussian_log_likelihood,
     masked_measurement,
     observed_mask,
+    prepare_row,
 )
 from jaxest.core.model import (
     StateSpaceModel,
@@ -131,6 +132,7 @@ def sqrt_filter(
         predicted, A, aux = sqrt_predict(
             model, params, noise_chol, belief, row.u, row.t - row.dt, row.dt
         )
+        row = prepare_row(model, params, belief.mean, predicted.mean, row)
         posterior, e, S, ll, nobs = sqrt_update(
             model, params, noise_chol, predicted, row.z, row.mask, row.u, row.t
         )

@@ -171,3 +171,25 @@ def test_stack_steps_padding_changes_nothing():
         np.testing.assert_allclose(res.filtered.mean[i, :T], single.filtered.mean, rtol=1e-12)
         np.testing.assert_allclose(res.total_log_likelihood[i], single.total_log_likelihood,
                                    rtol=1e-12)
+
+
+def test_prepare_update_builds_measurements_from_the_last_estimate():
+    """A pseudo-measurement z_k = x_prev[0] + dt * x_prev[1] + noise-free increment (the
+    pattern of the thesis's z_full) equals a hand-written loop that does the same."""
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(8), n=4, m=3, p=2)
+    steps, _ = ex.simulate_linear(jax.random.PRNGKey(9), params, noise, prior, T=30)
+
+    def prep(p, x_prev, x_pred, row):
+        return row._replace(z=row.z.at[0].set(x_prev[0] + 0.5 * x_pred[1]))
+
+    model = StateSpaceModel(ex.LINEAR_MODEL.transition, ex.LINEAR_MODEL.observation,
+                            prepare_update=prep)
+    res = jax.jit(filter)(model, params, noise, prior, steps)
+    belief = prior
+    for k in range(30):
+        row = jax.tree_util.tree_map(lambda a: a[k], steps)
+        pred, _, _ = predict(ex.LINEAR_MODEL, params, noise, belief, row.u, row.t - row.dt,
+                             row.dt)
+        z = row.z.at[0].set(belief.mean[0] + 0.5 * pred.mean[1])
+        belief = update(ex.LINEAR_MODEL, params, noise, pred, z, row.mask, row.u, row.t)[0]
+        np.testing.assert_allclose(res.filtered.mean[k], belief.mean, rtol=1e-12, atol=1e-14)
