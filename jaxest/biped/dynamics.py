@@ -66,6 +66,10 @@ class PlaneInput(NamedTuple):
                         reduced to the plane as in eq. E.12–E.15 (V keeps F_2, F_3, M_1; S keeps
                         F_1, F_3, M_2)
         F_L, M_L: (3,)  the same for the left foot at L
+    Disturbances (the simulator's, or the estimator's external-force extension):
+        F_ext: (3,)  unplanned force at the COM, in I [N] (a push); zeros normally
+        ground: (4,) ground height z_I under the contact points A, B, C, D [m] (a board);
+                     zeros for flat ground (KON only)
     """
 
     r_com: Array
@@ -86,6 +90,8 @@ class PlaneInput(NamedTuple):
     M_K: Array
     F_L: Array
     M_L: Array
+    F_ext: Array
+    ground: Array
 
 
 # ----------------------------------------------------------------------------------------------
@@ -117,6 +123,9 @@ def plane_input(
     plane: Plane,
     right_wrench: Any = None,
     left_wrench: Any = None,
+    *,
+    external_force: Any = None,
+    ground_height: Any = None,
 ) -> PlaneInput:
     """Map the fields of a ``jaxest.Plan`` (and ``jaxest.Wrench``) message onto a :class:`PlaneInput`.
 
@@ -133,6 +142,8 @@ def plane_input(
         right_wrench, left_wrench: mappings/objects with ``force`` and ``torque`` (..., 3), the
             wrench of the foot on the robot at K / L in T (``jaxest.Wrench``); ``None`` gives
             zeros (KON does not use them).
+        external_force: (..., 3) force at the COM in I [N], default zeros.
+        ground_height: (..., 4) ground height under A, B, C, D [m], default zeros.
 
     Returns:
         :class:`PlaneInput` of float64 arrays. The wrenches are reduced to the plane (eq.
@@ -168,6 +179,10 @@ def plane_input(
 
     F_K, M_K = wrench(right_wrench)
     F_L, M_L = wrench(left_wrench)
+    F_ext = zeros3 if external_force is None else jnp.broadcast_to(_arr(external_force), r_com.shape)
+    lead4 = r_com.shape[:-1] + (4,)
+    ground = (jnp.zeros(lead4, dtype=jnp.float64) if ground_height is None
+              else jnp.broadcast_to(_arr(ground_height), lead4))
     return PlaneInput(
         r_com=r_com,
         dr_com=_arr(_field(plan, "com_velocity")),
@@ -187,6 +202,8 @@ def plane_input(
         M_K=M_K,
         F_L=F_L,
         M_L=M_L,
+        F_ext=F_ext,
+        ground=ground,
     )
 
 
@@ -202,6 +219,8 @@ def static_input(
     M_K: Array | None = None,
     F_L: Array | None = None,
     M_L: Array | None = None,
+    F_ext: Array | None = None,
+    ground: Array | None = None,
 ) -> PlaneInput:
     """A :class:`PlaneInput` for a motionless plan (all rates and accelerations zero).
 
@@ -216,7 +235,8 @@ def static_input(
         r_E=_arr(r_E), dr_E=z3, r_F=_arr(r_F), dr_F=z3,
         beta=_arr(beta), dbeta=z, ddbeta=z,
         alpha_r=_arr(alpha_r), alpha_l=_arr(alpha_l), dalpha_r=z, dalpha_l=z,
-        F_K=opt(F_K), M_K=opt(M_K), F_L=opt(F_L), M_L=opt(M_L),
+        F_K=opt(F_K), M_K=opt(M_K), F_L=opt(F_L), M_L=opt(M_L), F_ext=opt(F_ext),
+        ground=jnp.zeros(4, dtype=jnp.float64) if ground is None else _arr(ground),
     )  # fmt: skip
 
 
@@ -275,7 +295,7 @@ def applied_wrench_kms(
 ) -> tuple[Array, Array]:
     """Applied force and moment (about the COM) of the KMS model in I, eq. D.20–D.23.
 
-    F_e = F_G + A_IT Ti F_K + A_IT Ti F_L,
+    F_e = F_G + A_IT Ti F_K + A_IT Ti F_L (+ F_ext, a push at the COM),
     M_e = A_IT Ti M_K + A_IT Ti M_L + (r_K - r_COM) x A_IT Ti F_K + (r_L - r_COM) x A_IT Ti F_L.
     Returns ((3,) [N], (3,) [N m]).
     """
@@ -285,7 +305,7 @@ def applied_wrench_kms(
     MK, ML = A @ _arr(u.M_K), A @ _arr(u.M_L)
     rK, rL = kin.sensor_points(x, u, robot, plane)
     rc = kin.com_position(x, u, plane)
-    F_e = gravity_force(robot) + FK + FL
+    F_e = gravity_force(robot) + FK + FL + _arr(u.F_ext)
     M_e = MK + ML + jnp.cross(rK - rc, FK) + jnp.cross(rL - rc, FL)
     return F_e, M_e
 
@@ -310,13 +330,13 @@ def applied_wrench_kon(
 ) -> tuple[Array, Array]:
     """Applied force and moment (about the COM) of the KON model in I, eq. D.32, D.36.
 
-    F_e = F_G + sum_j F_j,   M_e = sum_j (r_j - r_COM) x F_j,  j in {A, B, C, D}.
+    F_e = F_G + sum_j F_j (+ F_ext, a push at the COM),   M_e = sum_j (r_j - r_COM) x F_j,  j in {A, B, C, D}.
     Returns ((3,) [N], (3,) [N m]).
     """
     F = contact_point_forces(x, u, params, plane, exact_friction=exact_friction)
     r, _ = kin.contact_points(x, u, params.robot, plane)
     rc = kin.com_position(x, u, plane)
-    F_e = gravity_force(params.robot) + jnp.sum(F, axis=0)
+    F_e = gravity_force(params.robot) + jnp.sum(F, axis=0) + _arr(u.F_ext)
     M_e = jnp.sum(jnp.cross(r - rc, F), axis=0)
     return F_e, M_e
 

@@ -140,6 +140,22 @@ def prepare_row(
     return model.prepare_update(params, x_prev, x_pred, row)
 
 
+def apply_reset(
+    model: StateSpaceModel, params: PyTree, belief: PyTree, row: Steps, to_full=None, from_full=None
+) -> tuple[PyTree, Array]:
+    """Apply the model's ``reset`` hook (if any) to the previous posterior.
+
+    ``to_full``/``from_full`` convert a square-root belief to a :class:`Gaussian` and back.
+    Returns ``(belief, flag ())``.
+    """
+    if model.reset is None:
+        return belief, jnp.asarray(False)
+    full = belief if to_full is None else to_full(belief)
+    new, flag = model.reset(params, full, row)
+    new = new if from_full is None else from_full(new)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, belief), flag
+
+
 def step(
     model: StateSpaceModel,
     params: PyTree,
@@ -152,6 +168,7 @@ def step(
     ``row`` is one row of :class:`Steps` (no time axis). Returns the posterior and the
     step's :class:`StepOutput`.
     """
+    belief, was_reset = apply_reset(model, params, belief, row)
     predicted, A, aux = predict(
         model, params, noise, belief, row.u, row.t - row.dt, row.dt
     )
@@ -159,7 +176,8 @@ def step(
     posterior, e, S, ll, nobs = update(
         model, params, noise, predicted, row.z, row.mask, row.u, row.t
     )
-    return posterior, StepOutput(predicted, A, e, S, ll, nobs, aux)
+    A = jnp.where(was_reset, 0.0, A)
+    return posterior, StepOutput(predicted, A, e, S, ll, nobs, aux, was_reset)
 
 
 def _stack_result(filtered: Gaussian, out: StepOutput) -> FilterResult:
@@ -172,6 +190,7 @@ def _stack_result(filtered: Gaussian, out: StepOutput) -> FilterResult:
         log_likelihood=out.log_likelihood,
         num_observed=out.num_observed,
         aux=out.aux,
+        reset=out.reset,
     )
 
 

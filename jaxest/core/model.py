@@ -27,6 +27,12 @@ from the last estimate, such as the thesis's integrated IMU accelerations z_full
 3.36, "integrate from the last estimate"), or a measurement function linearised at the
 previous estimate (eq. 3.32/3.33).
 
+``reset(params, belief, row) -> (belief, flag)``, if given, runs first in every step on the
+previous posterior (a :class:`Gaussian`) and may replace it, e.g. by the prior when the estimate
+has become implausible (the thesis's proposal in ch. 4.3/5). ``flag`` () bool is reported per
+step in ``FilterResult.reset``; on such a step the stored transition Jacobian is zero, so the
+smoother does not carry information across the reset.
+
 The model is registered as a PyTree with no leaves, so it can be passed straight through
 ``jax.jit`` and ``jax.vmap`` (with ``in_axes=None``) like any other argument.
 """
@@ -55,6 +61,7 @@ class StateSpaceModel:
     additive_measurement_noise: bool = True
     transition_has_aux: bool = False
     prepare_update: Callable[..., PyTree] | None = None
+    reset: Callable[..., PyTree] | None = None
 
 
 jax.tree_util.register_dataclass(
@@ -67,6 +74,7 @@ jax.tree_util.register_dataclass(
         "additive_measurement_noise",
         "transition_has_aux",
         "prepare_update",
+        "reset",
     ],
 )
 

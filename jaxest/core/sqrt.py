@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from jaxest.core.ekf import (
     _stack_result,
+    apply_reset,
     gaussian_log_likelihood,
     masked_measurement,
     observed_mask,
@@ -128,7 +129,14 @@ def sqrt_filter(
     noise_chol = noise_cholesky(noise)
     init_sqrt = SqrtGaussian(init.mean, jnp.linalg.cholesky(init.cov))
 
+    def to_full(b):
+        return Gaussian(b.mean, chol_outer(b.chol))
+
+    def from_full(g):
+        return SqrtGaussian(g.mean, jnp.linalg.cholesky(g.cov))
+
     def body(belief, row):
+        belief, was_reset = apply_reset(model, params, belief, row, to_full, from_full)
         predicted, A, aux = sqrt_predict(
             model, params, noise_chol, belief, row.u, row.t - row.dt, row.dt
         )
@@ -136,7 +144,9 @@ def sqrt_filter(
         posterior, e, S, ll, nobs = sqrt_update(
             model, params, noise_chol, predicted, row.z, row.mask, row.u, row.t
         )
-        return posterior, (posterior, StepOutput(predicted, A, e, S, ll, nobs, aux))
+        A = jnp.where(was_reset, 0.0, A)
+        out = StepOutput(predicted, A, e, S, ll, nobs, aux, was_reset)
+        return posterior, (posterior, out)
 
     _, (filtered, out) = jax.lax.scan(body, init_sqrt, steps)
     full = lambda g: Gaussian(g.mean, chol_outer(g.chol))  # noqa: E731

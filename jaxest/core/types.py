@@ -87,6 +87,7 @@ class StepOutput(NamedTuple):
     log_likelihood:   () log N(innovation; 0, S_k) over the observed components only.
     num_observed:     () number of observed components at this step.
     aux:              whatever the model's transition returned as auxiliary output (or None).
+    reset:            () bool, the model's reset hook replaced the previous posterior.
     """
 
     predicted: Gaussian
@@ -96,6 +97,7 @@ class StepOutput(NamedTuple):
     log_likelihood: Array
     num_observed: Array
     aux: PyTree
+    reset: Array
 
 
 class FilterResult(NamedTuple):
@@ -106,6 +108,7 @@ class FilterResult(NamedTuple):
     transition_jacobian: (T, n, n) A_k.
     innovation: (T, m); innovation_cov: (T, m, m); log_likelihood: (T,); num_observed: (T,).
     aux:        (T, ...) auxiliary transition output, e.g. integrator iteration counts.
+    reset:      (T,) bool, steps on which the model's reset hook replaced the estimate.
     """
 
     filtered: Gaussian
@@ -116,6 +119,7 @@ class FilterResult(NamedTuple):
     log_likelihood: Array
     num_observed: Array
     aux: PyTree
+    reset: Array
 
     @property
     def total_log_likelihood(self) -> Array:

@@ -193,3 +193,26 @@ def test_prepare_update_builds_measurements_from_the_last_estimate():
         z = row.z.at[0].set(belief.mean[0] + 0.5 * pred.mean[1])
         belief = update(ex.LINEAR_MODEL, params, noise, pred, z, row.mask, row.u, row.t)[0]
         np.testing.assert_allclose(res.filtered.mean[k], belief.mean, rtol=1e-12, atol=1e-14)
+
+
+def test_reset_hook_restarts_from_the_prior_and_cuts_the_smoother():
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(13), n=4, m=3, p=2)
+    steps, _ = ex.simulate_linear(jax.random.PRNGKey(14), params, noise, prior, T=40)
+
+    def reset(p, belief, row):
+        flag = row.t > 0.0795  # only on the last step (t_k = 0.002 (k + 1), t_40 = 0.08 s)
+        return prior, flag
+
+    model = StateSpaceModel(ex.LINEAR_MODEL.transition, ex.LINEAR_MODEL.observation, reset=reset)
+    res = jax.jit(filter)(model, params, noise, prior, steps)
+    assert np.asarray(res.reset).tolist() == [False] * 39 + [True]
+    # the last step predicts from the prior, exactly
+    pred, _, _ = predict(ex.LINEAR_MODEL, params, noise, prior, steps.u[-1],
+                         steps.t[-1] - steps.dt[-1], steps.dt[-1])
+    np.testing.assert_allclose(res.predicted.mean[-1], pred.mean, rtol=1e-14)
+    from jaxest.core import rts_smoother
+
+    sm = rts_smoother(res)  # the step before the reset keeps its filtered estimate
+    np.testing.assert_allclose(sm.smoothed.mean[-2], res.filtered.mean[-2], rtol=1e-14)
+    plain = filter(ex.LINEAR_MODEL, params, noise, prior, steps)
+    assert not bool(jnp.any(plain.reset))
