@@ -100,10 +100,17 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
             delta = -jnp.linalg.solve(J, g)
             if cfg.line_search == 0:
                 return y + delta, jnp.linalg.norm(delta)
-            # Backtracking: the first of 1, 1/2, 1/4, ... that lowers ||G|| (else the last).
-            trial = jax.vmap(lambda a: jnp.linalg.norm(G(y + a * delta)))(alphas)
-            ok = trial < jnp.linalg.norm(g)
-            alpha = alphas[jnp.where(jnp.any(ok), jnp.argmax(ok), alphas.shape[0] - 1)]
+            # Backtracking only when the full step does not lower ||G||: then the first of
+            # 1/2, 1/4, ... that does (else the last). One extra residual in the common case.
+            g_norm = jnp.linalg.norm(g)
+            full_ok = jnp.linalg.norm(G(y + delta)) < g_norm
+
+            def search(_):
+                trial = jax.vmap(lambda a: jnp.linalg.norm(G(y + a * delta)))(alphas[1:])
+                ok = trial < g_norm
+                return alphas[1:][jnp.where(jnp.any(ok), jnp.argmax(ok), alphas.shape[0] - 2)]
+
+            alpha = jax.lax.cond(full_ok, lambda _: alphas[0], search, None)
             return y + alpha * delta, jnp.linalg.norm(delta)
 
     else:
@@ -112,7 +119,7 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
 
 
 def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
-    """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, info as floats)."""
+    """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, iterations, norm)."""
     f0 = f_t(params, x, u, t)
     advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
 
@@ -162,13 +169,32 @@ def _solve_implicit(f_t, cfg, params, x, u, t, dt):
     return _solve_with_stats(f_t, cfg, params, x, u, t, dt)
 
 
-@_solve_implicit.defjvp
+def _jvp_nonzero(fun, primals, tangents):
+    """jax.jvp of ``fun(*primals)`` over only the leaves whose tangent is not a symbolic zero
+    (a Jacobian with respect to the state then never differentiates through params or u)."""
+    is_zero = lambda t: isinstance(t, jax.custom_derivatives.SymbolicZero)  # noqa: E731
+    p_leaves, treedef = jax.tree_util.tree_flatten(primals)
+    t_leaves = jax.tree_util.tree_leaves(tangents, is_leaf=is_zero)
+    idx = [i for i, t in enumerate(t_leaves) if not is_zero(t)]
+
+    def restricted(*live):
+        leaves = list(p_leaves)
+        for i, a in zip(idx, live):
+            leaves[i] = a
+        return fun(*jax.tree_util.tree_unflatten(treedef, leaves))
+
+    return jax.jvp(restricted, [p_leaves[i] for i in idx], [t_leaves[i] for i in idx])
+
+
 def _solve_implicit_jvp(f_t, cfg, primals, tangents):
     y, stats = _solve_implicit(f_t, cfg, *primals)
     G = partial(_residual, f_t, cfg.theta)
-    _, dG = jax.jvp(lambda *p: G(y, *p), primals, tangents)  # dG/dp . dp at fixed y
+    _, dG = _jvp_nonzero(lambda *p: G(y, *p), primals, tangents)  # dG/dp . dp at fixed y
     J = jax.jacfwd(lambda y_: G(y_, *primals))(y)  # I - theta dt df/dx (y)
     return (y, stats), (-jnp.linalg.solve(J, dG), jnp.zeros_like(stats))
+
+
+_solve_implicit.defjvp(_solve_implicit_jvp, symbolic_zeros=True)
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0, 1))
@@ -176,15 +202,17 @@ def _solve_explicit_tangent(f_t, cfg, params, x, u, t, dt):
     return _solve_with_stats(f_t, cfg, params, x, u, t, dt)
 
 
-@_solve_explicit_tangent.defjvp
 def _solve_explicit_tangent_jvp(f_t, cfg, primals, tangents):
     y, stats = _solve_explicit_tangent(f_t, cfg, *primals)
 
     def euler(params, x, u, t, dt):  # eq. 2.21
         return x + dt * f_t(params, x, u, t)
 
-    _, dy = jax.jvp(euler, primals, tangents)
+    _, dy = _jvp_nonzero(euler, primals, tangents)
     return (y, stats), (dy, jnp.zeros_like(stats))
+
+
+_solve_explicit_tangent.defjvp(_solve_explicit_tangent_jvp, symbolic_zeros=True)
 
 
 def theta_step(
