@@ -1,0 +1,475 @@
+"""The thesis's biped state estimator, assembled from the core EKF and the biped models.
+
+One joint filter carries both planes: the state is ``x = (x_V, x_S)`` (12,) with
+``x_V = (phi_V, z_V, y_V, dphi_V, dz_V, dy_V)`` and ``x_S = (phi_S, z_S, x_S, dphi_S, dz_S,
+dx_S)`` (LOG_FORMAT.md conventions), optionally followed by the external-force extension
+``(F_y, F_x)`` (2,) [N]. The two planes' dynamics are independent, as in the thesis; the joint
+state is needed because the stance switch (eq. 3.38/3.39) mixes y_V with x_S, and a joint
+covariance lets that mix be propagated exactly.
+
+Variants (all static, in :class:`EstimatorConfig`):
+
+* ``model``: ``"KON"`` modelled contact (sec. 2.3, the thesis's choice) or ``"KMS"`` measured
+  ankle wrenches (sec. 2.2).
+* ``meas``: ``"FULL"`` (eq. 3.34-3.37: angles, rates and IMU accelerations integrated with the
+  trapezoidal rule from the last estimate; Z = I) or ``"ACC"`` (eq. 3.29-3.31: angles, rates and
+  accelerations; Z from autodiff of f).
+* ``theta``: the theta method of the transition (eq. 2.14-2.19, :mod:`jaxest.core.theta`).
+  Default implicit Euler with Newton: the contact law's friction mode has
+  lambda = -3.5e4 1/s in stance, so explicit Euler (the thesis's table F.3 choice) multiplies
+  that mode by |1 + dt lambda| = 69 per 2 ms step in the prediction and in P.
+* ``imu_mode``: ``"hold"`` (the thesis: the 200 Hz IMU sample is re-used at every 500 Hz step)
+  or ``"mask"`` (each sample is used once; steps without one are pure predictions).
+* ``acc_evaluation`` (ACC only): ``"predicted"`` (exact EKF) or ``"previous"`` (the thesis's
+  time-saving approximation eq. 3.32/3.33: value and Jacobian of z_acc taken at the previous
+  estimate).
+* ``imu_approximation``: ``"full"`` rotation or the thesis's yaw-only rotation of appendix E.
+* ``switch_tilt``: also rotate the inclinations (phi_V, phi_S) and their rates at a stance
+  switch with yaw (the thesis transforms positions and velocities only).
+* ``external_force``: the thesis's proposed extension (ch. 5): an unknown horizontal force at
+  the COM, ``(F_y, F_x)`` in I, as a random-walk state.
+* ``reset``: automatic reset of x and P to the prior when the estimated COM height leaves the
+  band ``planned height +- reset_tolerance`` (floating, or sinking into the ground).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxest  # noqa: F401  (float64)
+from jaxest.biped import dynamics as dyn
+from jaxest.biped import imu as imu_mod
+from jaxest.biped import kinematics as kin
+from jaxest.biped import params as bparams
+from jaxest.biped.params import BipedParams
+from jaxest.core.data import make_steps
+from jaxest.core.model import StateSpaceModel
+from jaxest.core.theta import ThetaConfig, ThetaInfo, theta_step
+from jaxest.core.types import Array, Gaussian, Noise, Steps
+
+N_PLANE = 6
+N_BASE = 12
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    """Static choices of the estimator (see the module docstring)."""
+
+    model: Literal["KON", "KMS"] = "KON"
+    meas: Literal["FULL", "ACC"] = "FULL"
+    theta: ThetaConfig = ThetaConfig(theta=1.0, solver="newton", tol=1e-9, max_iter=20)
+    imu_mode: Literal["hold", "mask"] = "hold"
+    acc_evaluation: Literal["predicted", "previous"] = "predicted"
+    imu_approximation: Literal["full", "thesis"] = "full"
+    switch_tilt: bool = True
+    exact_friction: bool = False
+    external_force: bool = False
+    reset: bool = False
+    reset_tolerance: float = 0.1
+
+    @property
+    def n(self) -> int:
+        """State dimension: 12, or 14 with the external-force extension."""
+        return N_BASE + (2 if self.external_force else 0)
+
+    @property
+    def m(self) -> int:
+        """Measurement dimension: 12 (FULL) or 8 (ACC)."""
+        return 12 if self.meas == "FULL" else 8
+
+
+class EstimatorParams(NamedTuple):
+    """The differentiable numbers of the estimator (a PyTree).
+
+    biped: robot and contact parameters (tables F.1, F.2).
+    gamma: () weighting of the two planes' vertical accelerations and COM heights (E.8, 3.42).
+    x0:    (n,) state the reset extension restarts from; P0: (n, n) its covariance.
+    """
+
+    biped: BipedParams
+    gamma: Array
+    x0: Array
+    P0: Array
+
+
+class ImuStep(NamedTuple):
+    """IMU data prepared for one step (from :func:`prepare_steps`).
+
+    phi:      (2,) (phi_VIMS, phi_SIMS) [rad], eq. E.1/E.2.
+    dphi:     (2,) their rates [rad/s], eq. E.3/E.4.
+    acc:      (3,) gravity-free COM acceleration in the current I [m/s^2] (E.6/E.7 first term).
+    acc_prev: (3,) the previous sample's, expressed in the current I (eq. 3.39 for z_full).
+    """
+
+    phi: Array
+    dphi: Array
+    acc: Array
+    acc_prev: Array
+
+
+class BipedInput(NamedTuple):
+    """Everything one step of the estimator needs besides the state (leading axis T in Steps).
+
+    V, S:         :class:`~jaxest.biped.dynamics.PlaneInput` of the front and side plane.
+    switch_shift: (2,) shift of T's origin in I before the switch [m] (zeros if none).
+    switch_yaw:   () rotation of I about z at the switch [rad] (0 if none).
+    imu:          :class:`ImuStep`.
+    x_prev, x_pred: (n,) filled in by the filter for ``acc_evaluation="previous"``.
+    """
+
+    V: dyn.PlaneInput
+    S: dyn.PlaneInput
+    switch_shift: Array
+    switch_yaw: Array
+    imu: ImuStep
+    x_prev: Array
+    x_pred: Array
+
+
+# --------------------------------------------------------------------------- stance switch
+def _rot2(yaw: Array) -> Array:
+    """The matrix of eq. 3.38/3.39: vectors in I' expressed in I'' rotated by yaw about z."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.array([[c, s], [-s, c]])
+
+
+def _rotate_tilt(phi_S: Array, phi_V: Array, yaw: Array) -> tuple[Array, Array]:
+    """(phi_S, phi_V) after I rotates by yaw about z: T's z axis n ~ (tan phi_S, tan phi_V, 1)
+    keeps its direction, its horizontal part is expressed in the rotated axes."""
+    nxy = _rot2(yaw) @ jnp.stack([jnp.tan(phi_S), jnp.tan(phi_V)])
+    return jnp.arctan(nxy[0]), jnp.arctan(nxy[1])
+
+
+def stance_switch(
+    x: Array, shift: Array, yaw: Array, *, tilt: bool = True
+) -> Array:
+    """Transform the joint estimate at a stance switch, eq. 3.38/3.39.
+
+    x: (n,) joint state in the old I/T; shift: (2,) Δr_T in I' [m]; yaw: Δphi_z [rad].
+    Positions (x_S, y_V) are shifted and then rotated, velocities (dx_S, dy_V) rotated, the
+    external force (F_y, F_x) rotated; with ``tilt`` the inclinations and their rates too.
+    With shift = 0 and yaw = 0 this is the identity, exactly.
+    """
+    R = _rot2(yaw)
+    pos = R @ (jnp.stack([x[8], x[2]]) + shift)
+    vel = R @ jnp.stack([x[11], x[5]])
+    x = x.at[8].set(pos[0]).at[2].set(pos[1]).at[11].set(vel[0]).at[5].set(vel[1])
+    if tilt:
+        (phi_S, phi_V), (dphi_S, dphi_V) = jax.jvp(
+            lambda a, b: _rotate_tilt(a, b, yaw), (x[6], x[0]), (x[9], x[3])
+        )
+        x = x.at[6].set(phi_S).at[0].set(phi_V).at[9].set(dphi_S).at[3].set(dphi_V)
+    if x.shape[0] > N_BASE:  # external force (F_y, F_x) in I
+        F = R @ jnp.stack([x[13], x[12]])
+        x = x.at[13].set(F[0]).at[12].set(F[1])
+    return x
+
+
+# --------------------------------------------------------------------------- the model
+def _with_force(u: BipedInput, x: Array) -> tuple[dyn.PlaneInput, dyn.PlaneInput]:
+    """Plane inputs with the estimated external force (extension) added to the logged one."""
+    if x.shape[0] <= N_BASE:
+        return u.V, u.S
+    zero = jnp.zeros((), x.dtype)
+    uV = u.V._replace(F_ext=u.V.F_ext + jnp.stack([zero, x[12], zero]))
+    uS = u.S._replace(F_ext=u.S.F_ext + jnp.stack([x[13], zero, zero]))
+    return uV, uS
+
+
+def _plane_functions(config: EstimatorConfig):
+    fV = dyn.state_function(config.model, "V", exact_friction=config.exact_friction)
+    fS = dyn.state_function(config.model, "S", exact_friction=config.exact_friction)
+    return fV, fS
+
+
+def _transition_factory(config: EstimatorConfig):
+    fV, fS = _plane_functions(config)
+
+    def rhs_V(p: BipedParams, x, u, t):
+        return fV(x, u, t, p)
+
+    def rhs_S(p: BipedParams, x, u, t):
+        return fS(x, u, t, p)
+
+    def transition(p: EstimatorParams, x: Array, u: BipedInput, t: Array, dt: Array):
+        x = stance_switch(x, u.switch_shift, u.switch_yaw, tilt=config.switch_tilt)
+        uV, uS = _with_force(u, x)
+        xV, iV = theta_step(rhs_V, p.biped, x[:6], uV, t, dt, config.theta)
+        xS, iS = theta_step(rhs_S, p.biped, x[6:12], uS, t, dt, config.theta)
+        info = ThetaInfo(
+            jnp.maximum(iV.iterations, iS.iterations),
+            iV.converged & iS.converged,
+            jnp.maximum(iV.step_norm, iS.step_norm),
+            jnp.maximum(iV.residual, iS.residual),
+        )
+        return jnp.concatenate([xV, xS, x[N_BASE:]]), info
+
+    return transition
+
+
+def _acc_measurement(config: EstimatorConfig):
+    """h of eq. 3.30/3.31 for both planes: (phi, dphi, ddz, ddh)_V and _S, (8,)."""
+    fV, fS = _plane_functions(config)
+
+    def h(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
+        if config.acc_evaluation == "previous":  # eq. 3.32/3.33: evaluate at x_prev
+            x = x - u.x_pred + u.x_prev
+        uV, uS = _with_force(u, x)
+        dV = fV(x[:6], uV, t, p.biped)
+        dS = fS(x[6:12], uS, t, p.biped)
+        return jnp.stack([x[0], x[3], dV[4], dV[5], x[6], x[9], dS[4], dS[5]])
+
+    return h
+
+
+def _full_measurement(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
+    """h of eq. 3.37: the physical state itself (Z = I on the 12 base states)."""
+    return x[:N_BASE]
+
+
+def _plane_imu_accelerations(
+    p: EstimatorParams, acc_I: Array, x: Array, u: BipedInput
+) -> tuple[Array, Array, Array]:
+    """Vertical (gamma-weighted, E.8) and the two horizontal accelerations of T's origin."""
+    aV, aS = imu_mod.plane_accelerations(
+        acc_I, x[:6], x[6:12], u.V.r_com, u.V.dr_com, u.V.ddr_com
+    )
+    az = p.gamma * aV[2] + (1.0 - p.gamma) * aS[2]
+    return az, aV[1], aS[0]
+
+
+def _prepare_factory(config: EstimatorConfig):
+    """Builds z_k from the IMU data and the last estimate (eq. 3.34-3.36 / 3.29)."""
+
+    def prepare(p: EstimatorParams, x_prev: Array, x_pred: Array, row: Steps) -> Steps:
+        u: BipedInput = row.u
+        xs = stance_switch(x_prev, u.switch_shift, u.switch_yaw, tilt=config.switch_tilt)
+        az, ay, ax = _plane_imu_accelerations(p, u.imu.acc, xs, u)
+        if config.meas == "ACC":
+            z = jnp.stack([u.imu.phi[0], u.imu.dphi[0], az, ay,
+                           u.imu.phi[1], u.imu.dphi[1], az, ax])
+            if config.acc_evaluation == "previous":
+                row = row._replace(u=u._replace(x_prev=xs, x_pred=x_pred))
+            return row._replace(z=z)
+        az0, ay0, ax0 = _plane_imu_accelerations(p, u.imu.acc_prev, xs, u)
+        dt = row.dt
+
+        def integrate(pos, vel, a1, a0):  # trapezoidal rule from the last estimate
+            v = vel + 0.5 * dt * (a1 + a0)
+            return pos + 0.5 * dt * (vel + v), v
+
+        zV, vzV = integrate(xs[1], xs[4], az, az0)
+        yV, vyV = integrate(xs[2], xs[5], ay, ay0)
+        zS, vzS = integrate(xs[7], xs[10], az, az0)
+        xS, vxS = integrate(xs[8], xs[11], ax, ax0)
+        z = jnp.stack([u.imu.phi[0], zV, yV, u.imu.dphi[0], vzV, vyV,
+                       u.imu.phi[1], zS, xS, u.imu.dphi[1], vzS, vxS])
+        return row._replace(z=z)
+
+    return prepare
+
+
+def com_estimate(
+    x: Array, u: BipedInput, gamma: Array
+) -> tuple[Array, Array]:
+    """COM position and velocity in I from the estimate, eq. 3.42 (and its rate).
+
+    x (the COM's x from the side view, y from the front view, z gamma-weighted). Returns
+    ``(r_COM (3,), v_COM (3,))`` [m, m/s]; vmap over time for a whole log.
+    """
+    rV = kin.com_position(x[:6], u.V, "V")
+    rS = kin.com_position(x[6:12], u.S, "S")
+    vV = kin.com_velocity(x[:6], u.V, "V")
+    vS = kin.com_velocity(x[6:12], u.S, "S")
+    r = jnp.stack([rS[0], rV[1], gamma * rV[2] + (1.0 - gamma) * rS[2]])
+    v = jnp.stack([vS[0], vV[1], gamma * vV[2] + (1.0 - gamma) * vS[2]])
+    return r, v
+
+
+def _reset_factory(config: EstimatorConfig):
+    def reset(p: EstimatorParams, belief: Gaussian, row: Steps):
+        u: BipedInput = row.u
+        r, _ = com_estimate(belief.mean, u, p.gamma)
+        planned = u.V.r_com[2]
+        bad = (jnp.abs(r[2] - planned) > config.reset_tolerance) | ~jnp.all(
+            jnp.isfinite(belief.mean))
+        # restart at the prior, keeping the current inclination and rate measurements
+        x0 = p.x0.at[0].set(u.imu.phi[0]).at[6].set(u.imu.phi[1])
+        x0 = x0.at[3].set(u.imu.dphi[0]).at[9].set(u.imu.dphi[1])
+        return Gaussian(x0, p.P0), bad
+
+    return reset
+
+
+@functools.lru_cache(maxsize=None)
+def make_model(config: EstimatorConfig = EstimatorConfig()) -> StateSpaceModel:
+    """The estimator as a :class:`~jaxest.core.model.StateSpaceModel` (additive noise).
+
+    Its transition reports a :class:`~jaxest.core.theta.ThetaInfo` per step (the larger
+    iteration count of the two planes) in ``FilterResult.aux``. Cached per configuration, so
+    the same configuration gives the same model object and ``jax.jit`` reuses its compilation.
+    """
+    h = _full_measurement if config.meas == "FULL" else _acc_measurement(config)
+    return StateSpaceModel(
+        transition=_transition_factory(config),
+        observation=h,
+        transition_has_aux=True,
+        prepare_update=_prepare_factory(config),
+        reset=_reset_factory(config) if config.reset else None,
+    )
+
+
+# --------------------------------------------------------------------------- presets
+def noise_preset(source: str, config: EstimatorConfig, *, force_std: float = 20.0) -> Noise:
+    """Q (table F.5) and R (table F.6) of the thesis for the configured variant, both planes.
+
+    With the external-force extension, the force states get a random walk of ``force_std``
+    [N] per step.
+    """
+    pv = bparams.preset(source, config.model, config.meas, "V")
+    ps = bparams.preset(source, config.model, config.meas, "S")
+    Q = jax.scipy.linalg.block_diag(pv.Q, ps.Q)
+    if config.external_force:
+        Q = jax.scipy.linalg.block_diag(Q, jnp.eye(2) * force_std**2)
+    return Noise(Q, jax.scipy.linalg.block_diag(pv.R, ps.R))
+
+
+def default_params(
+    source: str = "SIM",
+    config: EstimatorConfig = EstimatorConfig(),
+    biped: BipedParams = bparams.DEFAULT,
+    *,
+    force_std0: float = 50.0,
+) -> EstimatorParams:
+    """Parameters with the thesis's values: tables F.1-F.3 and P0 of table F.7.
+
+    ``x0`` is the reset target (inclinations and rates are replaced by the measurement at a
+    reset): zero offsets of T in I.
+    """
+    pv = bparams.preset(source, config.model, config.meas, "V")
+    ps = bparams.preset(source, config.model, config.meas, "S")
+    P0 = jax.scipy.linalg.block_diag(pv.P0, ps.P0)
+    if config.external_force:
+        P0 = jax.scipy.linalg.block_diag(P0, jnp.eye(2) * force_std0**2)
+    return EstimatorParams(
+        biped=biped,
+        gamma=jnp.asarray(bparams.FILTER.gamma, jnp.float64),
+        x0=jnp.zeros(config.n),
+        P0=P0,
+    )
+
+
+def initial_belief(params: EstimatorParams, steps: Steps) -> Gaussian:
+    """Prior at step 0: the first IMU inclinations and rates, zero offsets (T at I's origin,
+    on the ground), and the preset P0 (the thesis's eq. F.2 pattern with z = 0)."""
+    imu = steps.u.imu
+    x0 = params.x0.at[0].set(imu.phi[0, 0]).at[6].set(imu.phi[0, 1])
+    x0 = x0.at[3].set(imu.dphi[0, 0]).at[9].set(imu.dphi[0, 1])
+    return Gaussian(x0, params.P0)
+
+
+# --------------------------------------------------------------------------- data
+def _forward_fill_index(mask: np.ndarray) -> np.ndarray:
+    """(T,) index of the last True at or before each step (0 before the first)."""
+    idx = np.where(mask, np.arange(mask.shape[0]), -1)
+    return np.maximum(np.maximum.accumulate(idx), 0)
+
+
+def _previous_sample_index(mask: np.ndarray, last: np.ndarray, hold: bool) -> np.ndarray:
+    """Index of the sample before the current one: the thesis's held value of step k-1
+    (``hold``) or the previous distinct sample."""
+    if hold:
+        return np.concatenate([last[:1], last[:-1]])
+    samples = np.flatnonzero(mask)
+    if samples.size == 0:
+        return last
+    ordinal = np.maximum(np.cumsum(mask) - 1, 0)
+    return samples[np.maximum(ordinal - 1, 0)]
+
+
+def prepare_steps(
+    plan: dict,
+    imu: dict,
+    imu_mask: Array,
+    t: Array,
+    dt: Array,
+    config: EstimatorConfig = EstimatorConfig(),
+    *,
+    ft_right: dict | None = None,
+    ft_left: dict | None = None,
+    ft_mask: Array | None = None,
+    g: float = 9.81,
+) -> Steps:
+    """Turn a log's aligned arrays into the :class:`Steps` the estimator scans over.
+
+    plan: the ``jaxest.Plan`` fields, each (T, ...), plus ``switch`` (T,) bool,
+          ``switch_shift`` (T, 2), ``switch_yaw`` (T,).
+    imu:  ``orientation`` (T, 4), ``angular_velocity`` (T, 3), ``linear_acceleration`` (T, 3),
+          aligned to the plan steps; ``imu_mask`` (T,) True where a new sample arrived.
+    ft_right, ft_left: ``force``/``torque`` (T, 3) in T (KMS only), held between samples.
+    t, dt: (T,) step times and intervals [s].
+
+    Each held or previous IMU sample is converted to I with the current step's torso yaw,
+    which expresses it in the current I (what eq. 3.39 asks for at a stance switch).
+    """
+    mask = np.asarray(imu_mask, bool)
+    finite = np.all(np.isfinite(np.asarray(imu["orientation"])), -1) & np.all(
+        np.isfinite(np.asarray(imu["linear_acceleration"])), -1) & np.all(
+        np.isfinite(np.asarray(imu["angular_velocity"])), -1)
+    mask = mask & finite
+    last = _forward_fill_index(mask)
+    prev = _previous_sample_index(mask, last, config.imu_mode == "hold")
+
+    def sample(idx):
+        return imu_mod.ImuSample(*(jnp.asarray(np.asarray(imu[k])[idx]) for k in
+                                   ("orientation", "angular_velocity", "linear_acceleration")))
+
+    yaw = jnp.asarray(plan["torso_yaw"])
+    cur = imu_mod.imu_in_inertial_frame(sample(last), yaw, g=g,
+                                        approximation=config.imu_approximation)
+    old = imu_mod.imu_in_inertial_frame(sample(prev), yaw, g=g,
+                                        approximation=config.imu_approximation)
+    phi_V, dphi_V, phi_S, dphi_S = imu_mod.plane_inclinations(
+        cur, jnp.asarray(plan["torso_tilt"]), jnp.asarray(plan["torso_tilt_rate"]))
+    imu_step = ImuStep(
+        phi=jnp.stack([phi_V, phi_S], -1),
+        dphi=jnp.stack([dphi_V, dphi_S], -1),
+        acc=cur.acceleration,
+        acc_prev=old.acceleration,
+    )
+
+    def held(ft):
+        if ft is None:
+            return None
+        fm = np.ones(mask.shape, bool) if ft_mask is None else np.asarray(ft_mask, bool)
+        fm = fm & np.all(np.isfinite(np.asarray(ft["force"])), -1)
+        i = _forward_fill_index(fm)
+        return {k: np.asarray(ft[k])[i] for k in ("force", "torque")}
+
+    right, left = held(ft_right), held(ft_left)
+    uV = dyn.plane_input(plan, "V", right, left)
+    uS = dyn.plane_input(plan, "S", right, left)
+    T = mask.shape[0]
+    n = config.n
+    u = BipedInput(
+        V=uV,
+        S=uS,
+        switch_shift=jnp.asarray(plan["switch_shift"], jnp.float64),
+        switch_yaw=jnp.asarray(plan["switch_yaw"], jnp.float64),
+        imu=imu_step,
+        x_prev=jnp.zeros((T, n)),
+        x_pred=jnp.zeros((T, n)),
+    )
+    if config.imu_mode == "hold":
+        rows = np.cumsum(mask) > 0  # from the first sample on, every step
+    else:
+        rows = mask
+    z = jnp.zeros((T, config.m))
+    zmask = jnp.broadcast_to(jnp.asarray(rows)[:, None], z.shape)
+    return make_steps(z, mask=zmask, u=u, t=jnp.asarray(t), dt=jnp.asarray(dt))
