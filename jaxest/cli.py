@@ -1,14 +1,21 @@
 """The ``jaxest`` command line.
 
-Exit codes: 0 success, 1 a run that finished but failed its own check (e.g. a non-finite
-estimate), 2 bad usage or bad input (typer's convention for usage errors).
+Exit codes (stable, for scripts):
+  0  success;
+  1  the run finished but a result failed its own check (a non-finite estimate, a filter that
+     did not converge);
+  2  bad usage (unknown option, bad value: typer's convention);
+  3  one or more input files were refused (LOG_FORMAT.md "Bad input"); the others were done.
 """
 
 from __future__ import annotations
 
 import time
+from enum import Enum
 from pathlib import Path
+from typing import List, Optional
 
+import numpy as np
 import typer
 
 app = typer.Typer(
@@ -17,10 +24,139 @@ app = typer.Typer(
     help="Differentiable, batched EKF state estimation for biped robot logs (JAX, float64).",
 )
 
+EXIT_CHECK_FAILED = 1
+EXIT_BAD_INPUT = 3
+
+
+class ModelChoice(str, Enum):
+    KON = "KON"
+    KMS = "KMS"
+
+
+class MeasChoice(str, Enum):
+    FULL = "FULL"
+    ACC = "ACC"
+
+
+class PresetChoice(str, Enum):
+    SIM = "SIM"
+    REAL = "REAL"
+
 
 @app.callback()
 def _main() -> None:
     """jaxest: filter, smooth and tune state estimators on robot logs."""
+    _enable_compilation_cache()
+
+
+def _enable_compilation_cache() -> None:
+    """Keep XLA compilations on disk between runs (JAX's persistent cache), so a second
+    `jaxest filter` on logs of the same shape skips the compile. JAXEST_CACHE_DIR overrides
+    the folder; an empty value disables the cache."""
+    import os
+
+    import jax
+
+    default = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")),
+                           "jaxest", "xla")
+    folder = os.environ.get("JAXEST_CACHE_DIR", default)
+    if folder:
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _progress():
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                    TimeElapsedColumn(), transient=True)
+
+
+def _fmt_errors(errs: dict) -> str:
+    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
+    return "  ".join(f"{k}={errs[k]:.2e}" for k in keys)
+
+
+@app.command("filter")
+def filter_cmd(
+    logs: List[Path] = typer.Argument(..., help="Input MCAP logs (LOG_FORMAT.md). Several logs are filtered as one batch."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output: a .mcap file for one log, else a folder (each output keeps its log's file name)."),
+    model: ModelChoice = typer.Option(ModelChoice.KON, help="KON: modelled ground contact (thesis's choice); KMS: driven by the ankle force sensors."),
+    meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL: integrated IMU accelerations (eq. 3.34-3.37, thesis's choice); ACC: accelerations directly."),
+    preset: Optional[PresetChoice] = typer.Option(None, help="Q, R, P0 presets of tables F.5-F.7; default: the log's source (sim or real)."),
+    params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON from `jaxest tune`) instead of the presets."),
+    smooth: bool = typer.Option(False, "--smooth", help="Also run the RTS smoother and write /smoothed."),
+    theta: float = typer.Option(1.0, help="Theta method of the prediction: 0 explicit Euler (thesis), 0.5 trapezoid, 1 implicit Euler (default; Newton)."),
+    imu_mode: str = typer.Option("hold", help="'hold': re-use each IMU sample at every step (thesis); 'mask': use each sample once."),
+    external_force: bool = typer.Option(False, help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension)."),
+    reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension)."),
+    chunk: int = typer.Option(2048, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats)."),
+) -> None:
+    """Filter logs with the thesis's EKF and write /estimate per LOG_FORMAT.md."""
+    from jaxest import io, pipeline
+    from jaxest.biped import estimator as E
+    from jaxest.core.theta import ThetaConfig
+
+    if len(logs) > 1 and out.suffix == ".mcap":
+        raise typer.BadParameter("with several logs, --out must be a folder", param_hint="--out")
+    if imu_mode not in ("hold", "mask"):
+        raise typer.BadParameter("must be 'hold' or 'mask'", param_hint="--imu-mode")
+    config = E.EstimatorConfig(
+        model=model.value, meas=meas.value,
+        theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9, max_iter=20),
+        imu_mode=imu_mode, external_force=external_force, reset=reset,
+    )
+    tuned = pipeline.load_params(params) if params else None
+    t0 = time.perf_counter()
+    loaded, failed = [], 0
+    for path in logs:
+        try:
+            log = io.read_log(path, require_ft=model == ModelChoice.KMS)
+        except (io.LogFormatError, OSError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            failed += 1
+            continue
+        for w in log.warnings:
+            if model == ModelChoice.KON and w.startswith("/ft/"):
+                continue  # the contact model does not use the force sensors
+            typer.echo(f"warning: {path.name}: {w}", err=True)
+        loaded.append(log)
+    if not loaded:
+        raise typer.Exit(EXIT_BAD_INPUT)
+
+    sources = {pipeline.source_preset(lg, preset.value if preset else None) for lg in loaded}
+    groups = {s: [lg for lg in loaded if pipeline.source_preset(lg, preset.value if preset else None) == s] for s in sources}
+    bad_result = False
+    for source, group in groups.items():
+        noise = pipeline.noise_for(source, config, tuned)
+        steps = [pipeline.steps_from_log(lg, config) for lg in group]
+        prm = [pipeline.params_from_log(lg, source, config, tuned) for lg in group]
+        with _progress() as bar:
+            task = bar.add_task(f"filtering {len(group)} log(s), preset {source}", total=1)
+            ests = pipeline.estimate_steps(
+                steps, prm, noise, config, chunk=chunk, smooth=smooth,
+                progress=lambda d, n: bar.update(task, completed=d, total=n))
+        for lg, st, est in zip(group, steps, ests):
+            target = out if out.suffix == ".mcap" else out / Path(lg.path).name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            pipeline.write_outputs(target, lg, est)
+            finite = bool(np.isfinite(est.mean).all())
+            conv = float(np.mean(est.converged))
+            bad_result |= not finite
+            typer.echo(f"{Path(lg.path).name}: {len(est.mean)} steps, preset {source}, "
+                       f"IMU samples skipped {lg.skipped.get('/imu', 0)}, Newton max "
+                       f"{int(est.iterations.max())} it, converged {100 * conv:.1f} %, "
+                       f"resets {int(est.reset.sum())}, loglik {float(est.log_likelihood.sum()):.1f} "
+                       f"-> {target}")
+            errs = pipeline.truth_errors(est, st, lg)
+            if errs is not None:
+                typer.echo(f"  RMSE vs truth, filter : {_fmt_errors(errs.filter)}")
+                typer.echo(f"  RMSE vs truth, IMU only: {_fmt_errors(errs.imu)}")
+    typer.echo(f"done in {time.perf_counter() - t0:.1f} s ({len(loaded)} filtered, {failed} refused)")
+    if failed:
+        raise typer.Exit(EXIT_BAD_INPUT)
+    if bad_result:
+        raise typer.Exit(EXIT_CHECK_FAILED)
 
 
 @app.command()
@@ -38,7 +174,6 @@ def demo(
     """
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from jaxest import examples as ex
     from jaxest.core import Gaussian, ThetaConfig, filter, nees, rts_smoother, trace_cov

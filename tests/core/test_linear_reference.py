@@ -109,3 +109,17 @@ def test_sqrt_filter_keeps_psd_where_plain_form_is_stressed():
     eig = np.linalg.eigvalsh(np.asarray(b.filtered.cov))
     assert eig.min() >= -1e-18
     np.testing.assert_allclose(a.filtered.mean, b.filtered.mean, atol=1e-6)
+
+
+def test_smoothing_in_segments_equals_whole_log(system):
+    from jaxest.core.smoother import boundary
+
+    params, noise, prior, steps, _ = system
+    res = filter(ex.LINEAR_MODEL, params, noise, prior, steps)
+    whole = rts_smoother(res).smoothed
+    first = jax.tree_util.tree_map(lambda a: a[:170], res)
+    second = jax.tree_util.tree_map(lambda a: a[170:], res)
+    s2 = rts_smoother(second).smoothed
+    s1 = rts_smoother(first, boundary(second, s2)).smoothed
+    np.testing.assert_allclose(jnp.concatenate([s1.mean, s2.mean]), whole.mean, atol=1e-12)
+    np.testing.assert_allclose(jnp.concatenate([s1.cov, s2.cov]), whole.cov, atol=1e-12)

@@ -1,0 +1,286 @@
+"""From logs to estimates: the main job behind ``jaxest filter``, usable from Python too.
+
+``estimate_logs`` filters a batch of logs as one ``vmap`` batch, in time chunks of a fixed
+length, so that memory stays bounded for long logs and one compilation serves every chunk
+(logs of unequal length are padded with masked steps). It keeps what users read: the
+estimates, the covariance diagonals, the COM (eq. 3.42), the log-likelihood terms, NIS and the
+integrator's iteration counts, and, with ``smooth=True``, the RTS-smoothed estimates (the
+smoother runs backwards over the same chunks).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxest import io
+from jaxest.biped import estimator as E
+from jaxest.biped import params as bparams
+from jaxest.core import data as core_data
+from jaxest.core import diagnostics, ekf
+from jaxest.core.smoother import boundary, rts_smoother
+from jaxest.core.types import Gaussian, Noise, Steps
+
+PLAN_KEYS = (
+    "com_position", "com_velocity", "com_acceleration", "right_foot_position",
+    "right_foot_velocity", "left_foot_position", "left_foot_velocity", "torso_tilt",
+    "torso_tilt_rate", "torso_tilt_acceleration", "torso_yaw", "foot_tilt_correction",
+    "foot_tilt_correction_rate", "foot_height_correction", "switch", "switch_shift", "switch_yaw",
+)
+
+
+class LogEstimate(NamedTuple):
+    """Per-step results for one log (numpy, leading axis T = the log's plan steps).
+
+    mean (T, n), P_diag (T, n): filtered state and covariance diagonal (12 base states, then
+    the external force if configured); com_position, com_velocity (T, 3) in I;
+    log_likelihood (T,); nis (T,), dof (T,); iterations (T,) Newton iterations (larger of the
+    two planes), converged (T,) bool; reset (T,) bool; smoothed_mean / smoothed_P_diag
+    (T, n) or None.
+    """
+
+    mean: np.ndarray
+    P_diag: np.ndarray
+    com_position: np.ndarray
+    com_velocity: np.ndarray
+    log_likelihood: np.ndarray
+    nis: np.ndarray
+    dof: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    reset: np.ndarray
+    smoothed_mean: np.ndarray | None
+    smoothed_P_diag: np.ndarray | None
+
+
+def source_preset(log: io.Log, override: str | None = None) -> str:
+    """'SIM' or 'REAL': the override, else the log's ``source`` metadata, else 'SIM'."""
+    if override:
+        return override.upper()
+    return "REAL" if (log.source or "sim").lower() == "real" else "SIM"
+
+
+def steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
+    """The :class:`Steps` of one log for the configured estimator."""
+    plan = {k: getattr(log, k) for k in PLAN_KEYS}
+    imu = {
+        "orientation": log.imu_orientation,
+        "angular_velocity": log.imu_angular_velocity,
+        "linear_acceleration": log.imu_linear_acceleration,
+    }
+    kms = config.model == "KMS"
+    return E.prepare_steps(
+        plan, imu, log.imu_mask, log.t, log.dt, config,
+        ft_right={"force": log.ft_right_force, "torque": log.ft_right_torque} if kms else None,
+        ft_left={"force": log.ft_left_force, "torque": log.ft_left_torque} if kms else None,
+        ft_mask=(log.ft_right_mask & log.ft_left_mask) if kms else None,
+        g=float(log.robot.get("g", 9.81)),
+    )
+
+
+def params_from_log(
+    log: io.Log, source: str, config: E.EstimatorConfig, tuned: dict | None = None
+) -> E.EstimatorParams:
+    """Estimator parameters: the log's robot metadata (table F.1 for missing keys), contact
+    table F.2, and, if given, a tuned parameter file's values (see :func:`load_params`)."""
+    robot, _ = bparams.robot_from_metadata({k: str(v) for k, v in log.robot.items()})
+    params = E.default_params(source, config, bparams.BipedParams(robot, bparams.CONTACT))
+    if tuned and "P0_diag" in tuned:
+        params = params._replace(P0=jnp.diag(jnp.asarray(tuned["P0_diag"], jnp.float64)))
+    return params
+
+
+def load_params(path: str | Path) -> dict:
+    """Read a tuned-parameter JSON file (written by ``jaxest tune``): a dict with at least
+    ``Q_diag`` and ``R_diag`` lists and a ``version``."""
+    with open(path) as fh:
+        data = json.load(fh)
+    for key in ("Q_diag", "R_diag"):
+        if key not in data:
+            raise ValueError(f"{path}: parameter file has no {key!r}")
+    return data
+
+
+def noise_for(source: str, config: E.EstimatorConfig, tuned: dict | None = None) -> Noise:
+    """The preset Q and R (tables F.5/F.6), or a tuned file's diagonals."""
+    if tuned is None:
+        return E.noise_preset(source, config)
+    Q = jnp.diag(jnp.asarray(tuned["Q_diag"], jnp.float64))
+    R = jnp.diag(jnp.asarray(tuned["R_diag"], jnp.float64))
+    if Q.shape[0] != config.n or R.shape[0] != config.m:
+        raise ValueError(
+            f"parameter file is for n={Q.shape[0]}, m={R.shape[0]}; the configured estimator "
+            f"has n={config.n}, m={config.m} (model/meas/extension mismatch)")
+    return Noise(Q, R)
+
+
+def _lean(result, steps, gamma):
+    """The per-step outputs users read, from a chunk's full FilterResult (one log)."""
+    com = jax.vmap(lambda x, u: E.com_estimate(x, u, gamma))(result.filtered.mean, steps.u)
+    q, dof = diagnostics.nis(result)
+    return (
+        result.filtered.mean,
+        jnp.diagonal(result.filtered.cov, axis1=-2, axis2=-1),
+        com[0], com[1], result.log_likelihood, q, dof,
+        result.aux.iterations, result.aux.converged, result.reset,
+    )
+
+
+_batch_filter = jax.jit(jax.vmap(ekf.filter, in_axes=(None, 0, None, 0, 0)))
+_batch_lean = jax.jit(jax.vmap(_lean, in_axes=(0, 0, 0)))
+_batch_smooth_last = jax.jit(jax.vmap(lambda r: rts_smoother(r).smoothed))
+_batch_smooth = jax.jit(jax.vmap(lambda r, b: rts_smoother(r, b).smoothed))
+_batch_boundary = jax.jit(jax.vmap(boundary))
+
+
+def estimate_steps(
+    steps_list: Sequence[Steps],
+    params_list: Sequence[E.EstimatorParams],
+    noise: Noise,
+    config: E.EstimatorConfig,
+    *,
+    chunk: int = 2048,
+    smooth: bool = False,
+    progress=None,
+) -> list[LogEstimate]:
+    """Filter (and optionally smooth) a batch of prepared logs in time chunks.
+
+    ``progress(done_chunks, total_chunks)`` is called after each chunk if given.
+    Memory: the filter holds one chunk of full covariances per log (chunk x n^2 floats);
+    smoothing keeps every chunk's full result on the host until the backward pass.
+    """
+    model = E.make_model(config)
+    B = len(steps_list)
+    lengths = [int(s.z.shape[0]) for s in steps_list]
+    n_chunks = max(1, -(-max(lengths) // chunk))
+    batch, _ = core_data.stack_steps(steps_list, length=n_chunks * chunk)
+    params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params_list)
+    belief = jax.vmap(E.initial_belief)(params, batch)
+    outs, fulls = [], []
+    for c in range(n_chunks):
+        seg = jax.tree_util.tree_map(lambda a: a[:, c * chunk:(c + 1) * chunk], batch)
+        res = _batch_filter(model, params, noise, belief, seg)
+        belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
+        outs.append(jax.device_get(_batch_lean(res, seg, params.gamma)))
+        if smooth:
+            fulls.append(jax.device_get(res))
+        if progress is not None:
+            progress(c + 1, n_chunks * (2 if smooth else 1))
+    cols = [np.concatenate([o[i] for o in outs], axis=1) for i in range(len(outs[0]))]
+
+    sm_mean = sm_diag = None
+    if smooth:
+        parts = [None] * n_chunks
+        nxt = None
+        for c in reversed(range(n_chunks)):
+            res = fulls[c]
+            sm = _batch_smooth_last(res) if nxt is None else _batch_smooth(res, nxt)
+            nxt = _batch_boundary(res, sm)
+            parts[c] = (np.asarray(sm.mean), np.asarray(jnp.diagonal(sm.cov, axis1=-2, axis2=-1)))
+            fulls[c] = None
+            if progress is not None:
+                progress(n_chunks + (n_chunks - c), 2 * n_chunks)
+        sm_mean = np.concatenate([p[0] for p in parts], axis=1)
+        sm_diag = np.concatenate([p[1] for p in parts], axis=1)
+
+    results = []
+    for b in range(B):
+        T = lengths[b]
+        results.append(LogEstimate(
+            *(col[b, :T] for col in cols),
+            smoothed_mean=None if sm_mean is None else sm_mean[b, :T],
+            smoothed_P_diag=None if sm_diag is None else sm_diag[b, :T],
+        ))
+    return results
+
+
+class Errors(NamedTuple):
+    """RMSE per plane versus truth: keys like 'phi_V', 'dphi_S', 'z_V', 'v_S' (horizontal
+    velocity dy_V / dx_S)."""
+
+    filter: dict
+    imu: dict
+
+
+def truth_errors(est: LogEstimate, steps: Steps, log: io.Log) -> Errors | None:
+    """RMSE of the estimate and of the raw IMU alone versus ``/truth`` (None without truth).
+
+    "IMU alone": the measured inclinations and rates (eq. E.1-E.4), and for z and the
+    horizontal velocity the IMU accelerations of T's origin integrated from the true initial
+    state (dead reckoning), which is what the IMU offers without a model.
+    """
+    if log.truth is None:
+        return None
+    ok = np.asarray(log.truth.mask, bool)
+    tv, ts = np.asarray(log.truth.x_V), np.asarray(log.truth.x_S)
+    m = est.mean
+
+    def rmse(a, b):
+        d = (np.asarray(a) - np.asarray(b))[ok]
+        return float(np.sqrt(np.mean(d**2)))
+
+    filt = {
+        "phi_V": rmse(m[:, 0], tv[:, 0]), "phi_S": rmse(m[:, 6], ts[:, 0]),
+        "dphi_V": rmse(m[:, 3], tv[:, 3]), "dphi_S": rmse(m[:, 9], ts[:, 3]),
+        "z_V": rmse(m[:, 1], tv[:, 1]), "z_S": rmse(m[:, 7], ts[:, 1]),
+        "v_V": rmse(m[:, 5], tv[:, 5]), "v_S": rmse(m[:, 11], ts[:, 5]),
+    }
+    imu = steps.u.imu
+    acc = _imu_dead_reckoning(steps, tv, ts)
+    raw = {
+        "phi_V": rmse(imu.phi[:, 0], tv[:, 0]), "phi_S": rmse(imu.phi[:, 1], ts[:, 0]),
+        "dphi_V": rmse(imu.dphi[:, 0], tv[:, 3]), "dphi_S": rmse(imu.dphi[:, 1], ts[:, 3]),
+        "z_V": rmse(acc["z"], tv[:, 1]), "z_S": rmse(acc["z"], ts[:, 1]),
+        "v_V": rmse(acc["vy"], tv[:, 5]), "v_S": rmse(acc["vx"], ts[:, 5]),
+    }
+    return Errors(filt, raw)
+
+
+def _imu_dead_reckoning(steps: Steps, tv: np.ndarray, ts: np.ndarray) -> dict:
+    """Integrate the IMU accelerations of T's origin (E.6-E.8, with the measured angles)."""
+    u = steps.u
+    xV = jnp.zeros((u.imu.phi.shape[0], 6)).at[:, 0].set(u.imu.phi[:, 0]).at[:, 3].set(
+        u.imu.dphi[:, 0])
+    xS = jnp.zeros_like(xV).at[:, 0].set(u.imu.phi[:, 1]).at[:, 3].set(u.imu.dphi[:, 1])
+    from jaxest.biped import imu as imu_mod
+
+    aV, aS = imu_mod.plane_accelerations(u.imu.acc, xV, xS, u.V.r_com, u.V.dr_com, u.V.ddr_com)
+    dt = np.asarray(steps.dt)
+    az = 0.5 * (np.asarray(aV[:, 2]) + np.asarray(aS[:, 2]))
+    vz = tv[0, 4] + np.cumsum(az * dt)
+    return {
+        "z": tv[0, 1] + np.cumsum(vz * dt),
+        "vy": tv[0, 5] + np.cumsum(np.asarray(aV[:, 1]) * dt),
+        "vx": ts[0, 5] + np.cumsum(np.asarray(aS[:, 0]) * dt),
+    }
+
+
+def write_outputs(path: str | Path, log: io.Log, est: LogEstimate) -> None:
+    """Write ``/estimate`` per LOG_FORMAT.md (plus ``/filter_health`` and, if smoothed,
+    ``/smoothed``), atomically."""
+    extra = {
+        "/filter_health": {
+            "log_likelihood": est.log_likelihood, "nis": est.nis,
+            "newton_iterations": est.iterations.astype(np.float64),
+            "converged": est.converged.astype(np.float64),
+            "reset": est.reset.astype(np.float64),
+        },
+    }
+    if est.smoothed_mean is not None:
+        extra["/smoothed"] = {
+            "x_V": est.smoothed_mean[:, :6], "x_S": est.smoothed_mean[:, 6:12],
+            "P_V_diag": est.smoothed_P_diag[:, :6], "P_S_diag": est.smoothed_P_diag[:, 6:12],
+        }
+    if est.mean.shape[1] > E.N_BASE:
+        extra["/external_force"] = {"force": np.stack(
+            [est.mean[:, 13], est.mean[:, 12], np.zeros(est.mean.shape[0])], axis=1)}
+    io.write_estimate(
+        str(path), log.t_ns, est.mean[:, :6], est.mean[:, 6:12], est.P_diag[:, :6],
+        est.P_diag[:, 6:12], est.com_position, est.com_velocity, extra_topics=extra,
+        metadata={"jaxest.estimate": {"source_log": str(log.path)}},
+    )
