@@ -160,6 +160,26 @@ def filter_cmd(
 
 
 @app.command()
+def plot(
+    estimate: Path = typer.Argument(..., help="An estimate file written by `jaxest filter`."),
+    out: Path = typer.Option(..., "--out", "-o", help="The figure (PNG)."),
+    log: Optional[Path] = typer.Option(None, "--log", help="The input log: adds the measured IMU signals and truth."),
+) -> None:
+    """Plot an estimate the way the thesis does: inclination and rate versus the IMU (with the
+    estimate's phase lag), trace(P), COM height and horizontal COM; truth where present."""
+    from jaxest import io, plots
+
+    try:
+        lags = plots.plot_estimate(estimate, out, log)
+    except (io.LogFormatError, OSError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT)
+    for plane, lag in lags.items():
+        typer.echo(f"phase lag of dphi_{plane} behind the IMU: {1e3 * lag:.0f} ms")
+    typer.echo(f"plot written: {out}")
+
+
+@app.command()
 def demo(
     out: Path = typer.Option(Path("demo.png"), "--out", "-o", help="Where to write the plot (PNG)."),
     seed: int = typer.Option(0, help="Random seed of the simulated run."),

@@ -1,0 +1,100 @@
+"""The thesis's figure types for one estimate file (``jaxest plot``).
+
+Panels: estimated versus measured inclination (fig. 4.4), estimated versus measured rate with
+the phase lag of the estimate (fig. 4.5), trace(P) per plane (fig. 4.1/4.2, eq. 4.1), COM height
+(fig. 4.6) and horizontal COM (fig. 4.7); truth is drawn where the log has it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def phase_lag(estimate: np.ndarray, reference: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
+    """Delay [s] of ``estimate`` behind ``reference``: the lag in [0, max_lag] that maximises
+    their cross-correlation (both demeaned). Positive = the estimate lags."""
+    a = np.asarray(estimate, float) - np.nanmean(estimate)
+    b = np.asarray(reference, float) - np.nanmean(reference)
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = np.where(ok, a, 0.0), np.where(ok, b, 0.0)
+    lags = np.arange(0, int(max_lag / dt) + 1)
+    corr = [np.dot(a[k:], b[: len(b) - k]) for k in lags]
+    return float(lags[int(np.argmax(corr))] * dt)
+
+
+def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | None = None) -> dict:
+    """Draw the figure; returns the phase lags it printed ({'V': s, 'S': s} or {})."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jaxest import io, pipeline
+    from jaxest.biped import estimator as E
+
+    topics = pipeline.read_topics(est_path, ["/estimate", "/smoothed"])
+    if "/estimate" not in topics:
+        raise io.LogFormatError(str(est_path), "required topic is missing", topic="/estimate")
+    est = topics["/estimate"]
+    t = (est["t_ns"] - est["t_ns"][0]) * 1e-9
+    log = io.read_log(log_path) if log_path else None
+    meas = None
+    if log is not None:
+        steps = pipeline.steps_from_log(log, E.EstimatorConfig())
+        meas = (np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi))
+    truth = log.truth if log is not None else None
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.002
+
+    fig, ax = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    lags = {}
+    for col, (plane, xs) in enumerate((("V", "x_V"), ("S", "x_S"))):
+        x = est[xs]
+        a = ax[0, col]
+        if meas is not None:
+            a.plot(t, meas[0][:, col], color="0.6", lw=0.8, label=f"phi_{plane}IMS (measured)")
+        if truth is not None:
+            a.plot(t, getattr(truth, xs)[:, 0], "k", lw=1.0, label="truth")
+        a.plot(t, x[:, 0], "C0", lw=1.0, label=f"phi_{plane} estimate")
+        a.set_ylabel(f"phi_{plane} [rad]")
+        a.legend(fontsize=7)
+        a = ax[1, col]
+        if meas is not None:
+            a.plot(t, meas[1][:, col], color="0.6", lw=0.6, label="measured rate")
+            lags[plane] = phase_lag(x[:, 3], meas[1][:, col], dt)
+        if truth is not None:
+            a.plot(t, getattr(truth, xs)[:, 3], "k", lw=1.0, label="truth")
+        a.plot(t, x[:, 3], "C1", lw=1.0, label="estimated rate")
+        title = f"dphi_{plane}" + (f": estimate lags the measurement by {1e3 * lags[plane]:.0f} ms"
+                                   if plane in lags else "")
+        a.set_title(title, fontsize=9)
+        a.set_ylabel(f"dphi_{plane} [rad/s]")
+        a.legend(fontsize=7)
+    a = ax[2, 0]
+    for plane, key in (("V", "P_V_diag"), ("S", "P_S_diag")):
+        a.semilogy(t, est[key].sum(axis=1), lw=1.0, label=f"trace(P_{plane})")
+    a.set_ylabel("trace(P) (eq. 4.1)")
+    a.legend(fontsize=7)
+    a = ax[2, 1]
+    com = est["com_position"]
+    a.plot(t, com[:, 2], "C0", lw=1.0, label="COM z (estimate, eq. 3.42)")
+    a.plot(t, com[:, 0], "C1", lw=1.0, label="COM x")
+    a.plot(t, com[:, 1], "C2", lw=1.0, label="COM y")
+    if truth is not None:
+        for i, c in enumerate(("C1", "C2", "C0")):
+            a.plot(t, truth.com_position[:, i], c, ls="--", lw=0.8)
+        a.set_title("dashed: truth", fontsize=9)
+    a.set_ylabel("COM in I [m]")
+    a.legend(fontsize=7)
+    for a in ax[-1]:
+        a.set_xlabel("t [s]")
+    fig.suptitle(f"jaxest: {Path(est_path).name}")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(out)
+    return lags
