@@ -179,13 +179,81 @@ def plot(
     typer.echo(f"plot written: {out}")
 
 
+def _scenarios() -> tuple[str, ...]:
+    from jaxest.biped.gait import SCENARIOS
+
+    return SCENARIOS
+
+
+@app.command()
+def simulate(
+    scenario: str = typer.Option("walk", help="Scenario name: stand, walk, step_in_place, curve, push_x_50, push_x_75, push_x_100, push_y_75, board, mass_0.9, mass_1.1, inertia_0.75, inertia_2, contact_0.8, contact_1.2 (thesis ch. 4)."),
+    seed: int = typer.Option(0, help="Random seed (sensor noise, IMU yaw offset)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output MCAP log (LOG_FORMAT.md, with /truth)."),
+    duration: float = typer.Option(10.0, help="Simulated time in seconds (500 Hz plan)."),
+) -> None:
+    """Simulate a LOLA-like walk with the 3-D single-body simulator and write a log with truth."""
+    from jaxest import synthetic
+    from jaxest.biped import simulate as sim_mod
+
+    if scenario not in _scenarios():
+        raise typer.BadParameter(f"unknown scenario {scenario!r}; choose from {', '.join(_scenarios())}",
+                                 param_hint="--scenario")
+    if duration <= 0.02:
+        raise typer.BadParameter("must be longer than 0.02 s", param_hint="--duration")
+    t0 = time.perf_counter()
+    sim = sim_mod.simulate_scenario(scenario, seed, duration)
+    synthetic.write_simulated(out, sim, scenario, seed)
+    it = np.asarray(sim.info["newton_iterations"])
+    typer.echo(f"{scenario}: {len(np.asarray(sim.t_plan))} steps, {int(np.asarray(sim.plan['switch']).sum())} "
+               f"stance switches, Newton max {int(it.max())} it -> {out} "
+               f"({time.perf_counter() - t0:.1f} s)")
+    if not bool(np.all(np.asarray(sim.info["converged"]))):
+        typer.echo("warning: the simulator's implicit step did not always converge", err=True)
+        raise typer.Exit(EXIT_CHECK_FAILED)
+
+
 @app.command()
 def demo(
-    out: Path = typer.Option(Path("demo.png"), "--out", "-o", help="Where to write the plot (PNG)."),
+    out: Path = typer.Option(Path("demo"), "--out", "-o", help="Folder for the log, the estimate and the plot."),
+    seed: int = typer.Option(0, help="Random seed of the simulated walk."),
+    duration: float = typer.Option(6.0, help="Simulated time in seconds."),
+) -> None:
+    """The main job on an embedded default: simulate a walk, filter it, print errors, plot."""
+    from jaxest import io, pipeline, plots, synthetic
+    from jaxest.biped import estimator as E
+    from jaxest.biped import simulate as sim_mod
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    log_path, est_path, fig_path = out / "walk.mcap", out / "walk_estimate.mcap", out / "walk.png"
+    sim = sim_mod.simulate_scenario("walk", seed, duration)
+    synthetic.write_simulated(log_path, sim, "walk", seed)
+    typer.echo(f"simulated {duration:g} s of walking -> {log_path} ({time.perf_counter() - t0:.1f} s)")
+    log = io.read_log(log_path)
+    config = E.EstimatorConfig()
+    steps = pipeline.steps_from_log(log, config)
+    est = pipeline.estimate_steps([steps], [pipeline.params_from_log(log, "SIM", config)],
+                                  pipeline.noise_for("SIM", config), config, smooth=False)[0]
+    pipeline.write_outputs(est_path, log, est)
+    errs = pipeline.truth_errors(est, steps, log)
+    typer.echo(f"filtered (KON, z_full, implicit Euler + Newton, SIM presets) -> {est_path}")
+    typer.echo(f"  RMSE vs truth, filter  : {_fmt_errors(errs.filter)}")
+    typer.echo(f"  RMSE vs truth, IMU only: {_fmt_errors(errs.imu)}")
+    lags = plots.plot_estimate(est_path, fig_path, log_path)
+    typer.echo("  phase lag of the rate estimate: " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in lags.items()))
+    typer.echo(f"plot written: {fig_path}  ({time.perf_counter() - t0:.1f} s in all)")
+    if not np.all(np.isfinite(est.mean)):
+        raise typer.Exit(EXIT_CHECK_FAILED)
+
+
+@app.command("demo-core")
+def demo_core(
+    out: Path = typer.Option(Path("demo_core.png"), "--out", "-o", help="Where to write the plot (PNG)."),
     seed: int = typer.Option(0, help="Random seed of the simulated run."),
     duration: float = typer.Option(5.0, help="Simulated time in seconds (500 Hz steps)."),
 ) -> None:
-    """Simulate, filter and smooth the embedded example, print the errors, write a plot.
+    """The core on its reference model: simulate, filter and smooth, print errors, plot.
 
     The example is a 6-state planar body on a stiff regularised-friction contact (the core's
     reference model, ``jaxest.examples``) measured by a 200 Hz IMU-like sensor inside a
