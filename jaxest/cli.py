@@ -179,6 +179,48 @@ def plot(
     typer.echo(f"plot written: {out}")
 
 
+@app.command()
+def evaluate(
+    logs: List[Path] = typer.Argument(..., help="Logs with /truth (e.g. data/*.mcap)."),
+    model: ModelChoice = typer.Option(ModelChoice.KON, help="KON or KMS."),
+    meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL or ACC."),
+    params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON) instead of the presets."),
+    theta: float = typer.Option(1.0, help="Theta method of the prediction (0 = the thesis's explicit Euler)."),
+) -> None:
+    """Print a Markdown table of RMSE versus truth: the filter and the IMU alone, per plane."""
+    from jaxest import io, pipeline
+    from jaxest.biped import estimator as E
+    from jaxest.core.theta import ThetaConfig
+
+    config = E.EstimatorConfig(model=model.value, meas=meas.value,
+                               theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9))
+    tuned = pipeline.load_params(params) if params else None
+    loaded = []
+    for path in logs:
+        try:
+            loaded.append(io.read_log(path, require_ft=model == ModelChoice.KMS, require_truth=True))
+        except (io.LogFormatError, OSError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+    if not loaded:
+        raise typer.Exit(EXIT_BAD_INPUT)
+    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
+    typer.echo(f"{model.value}, {meas.value}, theta = {theta:g}, "
+               f"{'tuned ' + str(params) if params else 'thesis presets'}; RMSE in rad, rad/s, m, m/s")
+    typer.echo("")
+    typer.echo("| log | estimator | " + " | ".join(keys) + " |")
+    typer.echo("| --- | --- | " + " | ".join("---:" for _ in keys) + " |")
+    for lg in loaded:
+        source = pipeline.source_preset(lg)
+        steps = pipeline.steps_from_log(lg, config)
+        est = pipeline.estimate_steps([steps], [pipeline.params_from_log(lg, source, config, tuned)],
+                                      pipeline.noise_for(source, config, tuned), config)[0]
+        errs = pipeline.truth_errors(est, steps, lg)
+        for label, e in (("filter", errs.filter), ("IMU alone", errs.imu)):
+            typer.echo(f"| {Path(lg.path).name} | {label} | " + " | ".join(f"{e[k]:.2e}" for k in keys) + " |")
+    if len(loaded) < len(logs):
+        raise typer.Exit(EXIT_BAD_INPUT)
+
+
 def _scenarios() -> tuple[str, ...]:
     from jaxest.biped.gait import SCENARIOS
 

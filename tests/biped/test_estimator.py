@@ -1,5 +1,5 @@
-"""The assembled biped estimator: stance switch, measurement models, and the thesis's
-findings of sec. 4.1 (observability, trace(P), drift) on a synthetic standing log."""
+"""The assembled biped estimator on a synthetic standing log: stance switch, measurement
+models, extensions (the thesis's findings on walking logs are in test_findings.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +9,7 @@ import pytest
 from jaxest import examples as ex
 from jaxest.biped import estimator as E
 from jaxest.biped import params as P
-from jaxest.core import ThetaConfig, filter, linearize, observability_rank, trace_cov
+from jaxest.core import filter
 
 DT = 0.002
 
@@ -58,7 +58,7 @@ def full_run():
 
 @pytest.fixture(scope="module")
 def acc_run():
-    return run(E.EstimatorConfig(meas="ACC"))
+    return run(E.EstimatorConfig(meas="ACC"), T=300)
 
 
 def test_stance_switch_is_eq_3_38_3_39():
@@ -111,30 +111,6 @@ def test_z_full_is_the_trapezoidal_integral_from_the_last_estimate():
     vx = x_prev[11] + DT / 2 * (ax + ax0)
     np.testing.assert_allclose(z[11], vx, rtol=1e-14)
     np.testing.assert_allclose(z[0], u.imu.phi[0])
-
-
-def test_z_acc_is_not_observable_and_z_full_is(full_run, acc_run):
-    """Thesis 4.1: rank of the Kalman observability matrix of the linearisation at t = 5 s."""
-    ranks = {}
-    for name, (res, steps, params, model) in (("FULL", full_run), ("ACC", acc_run)):
-        k = 2499  # t = 5 s
-        row = jax.tree_util.tree_map(lambda a: a[k], steps)
-        x = res.filtered.mean[k - 1]
-        lin = jax.jit(linearize)(model, params, x, row.u, row.t - row.dt, row.dt)
-        ranks[name] = int(observability_rank(lin.A, lin.Z))
-    assert ranks["FULL"] == 12
-    assert ranks["ACC"] < 12
-
-
-def test_trace_P_grows_for_z_acc_and_stays_bounded_for_z_full(full_run, acc_run):
-    trF = np.asarray(trace_cov(full_run[0].filtered))
-    trA = np.asarray(trace_cov(acc_run[0].filtered))
-    # bounded: the second half of the run changes trace(P) by < 1 %
-    assert abs(trF[-1] - trF[1250]) < 0.01 * trF[-1]
-    # growing without bound: linear growth at the horizontal-position Q (1 m^2 per step, F.5)
-    slope = (trA[-1] - trA[1250]) / 1250
-    assert slope > 1.0
-    assert trA[-1] > 100 * trF[-1]
 
 
 def test_previous_evaluation_point_approximation_runs_close_to_exact(acc_run):
