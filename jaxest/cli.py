@@ -221,6 +221,38 @@ def evaluate(
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
+@app.command()
+def tune(
+    logs: List[Path] = typer.Argument(..., help="Training logs (MCAP, LOG_FORMAT.md)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Tuned parameters (versioned JSON) for `jaxest filter --params`."),
+    model: ModelChoice = typer.Option(ModelChoice.KON, help="KON or KMS."),
+    meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL or ACC."),
+    objective: str = typer.Option("nll", help="nll: innovation likelihood (no truth needed); truth: state RMSE + NEES calibration (synthetic logs); rate: smooth rate trend with small phase lag."),
+    steps: int = typer.Option(200, help="Optimisation steps (Adam)."),
+    val: Optional[List[Path]] = typer.Option(None, "--val", help="Validation logs (early stopping, best-parameter choice)."),
+    lr: float = typer.Option(0.05, help="Peak learning rate (log-parameters)."),
+    batch_size: Optional[int] = typer.Option(None, help="Logs per minibatch (default: all)."),
+    seed: int = typer.Option(0, help="Seed of the minibatch order."),
+    checkpoint: Optional[Path] = typer.Option(None, help="Write a resumable checkpoint here."),
+    resume: Optional[Path] = typer.Option(None, help="Resume from a checkpoint."),
+    remat_chunk: Optional[int] = typer.Option(None, help="Rematerialise the backward pass in chunks of this many steps (bounded memory for long logs)."),
+    theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (default implicit Euler; 0 = explicit, compiles faster)."),
+    fit_p0: bool = typer.Option(False, help="Also fit the diagonal of P0."),
+    kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
+) -> None:
+    """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
+    from tuning.cli import tune_command
+
+    code = tune_command(
+        [str(p) for p in logs], str(out), model=model.value, meas=meas.value, objective=objective,
+        steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
+        seed=seed, resume=str(resume) if resume else None,
+        checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
+        theta=theta, fit_p0=fit_p0, kind=kind)
+    if code:
+        raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)
+
+
 def _scenarios() -> tuple[str, ...]:
     from jaxest.biped.gait import SCENARIOS
 

@@ -1,11 +1,50 @@
-"""Fitting noise covariances (and more) through the differentiable filter.
+"""Fitting noise covariances (and P0, selected model parameters) through the differentiable
+filter, by gradient descent with optax over many logs in parallel.
 
-This package grows with the tuning issue; what is here is the log-scale diagonal
-parameterisation and the innovation negative log-likelihood, the pieces every tuner needs.
+* :mod:`tuning.params` — unconstrained parameterisations (log-diagonal, Cholesky, per plane,
+  bounds, frozen entries) mapping ``theta`` to ``(Noise, params)``;
+* :mod:`tuning.objectives` — ``objective(theta, batch) -> scalar``: innovation NLL, truth RMSE
+  and NEES calibration, the rotation-rate smoothness/lag composite; optional
+  rematerialisation;
+* :mod:`tuning.fit` — Adam with warmup + decay and clipping, minibatches, validation, early
+  stopping, checkpoint/resume;
+* :mod:`tuning.output` — the versioned JSON parameter file read by ``jaxest.pipeline``;
+* :mod:`tuning.cli` — :func:`tune_command`, the ``jaxest tune`` job.
 """
 
 import jaxest  # noqa: F401  (float64)
-from tuning.objectives import negative_log_likelihood
-from tuning.params import DiagonalNoise, diagonal_from_noise
+from tuning.fit import FitConfig, FitResult, fit, make_optimizer, minibatch_indices, schedule
+from tuning.objectives import (
+    Batch,
+    Problem,
+    make_batch,
+    negative_log_likelihood,
+    nees_objective,
+    nll_objective,
+    rate_objective,
+    rmse_objective,
+    scan_filter,
+    truth_objective,
+    valid_mask,
+)
+from tuning.output import read_params, save_params
+from tuning.params import (
+    Bounds,
+    CovParam,
+    DiagonalNoise,
+    Parameterization,
+    Theta,
+    biped_parameterization,
+    covariance,
+    diagonal_from_noise,
+    parameterization,
+)
 
-__all__ = ["DiagonalNoise", "diagonal_from_noise", "negative_log_likelihood"]
+__all__ = [
+    "Batch", "Bounds", "CovParam", "DiagonalNoise", "FitConfig", "FitResult",
+    "Parameterization", "Problem", "Theta", "biped_parameterization", "covariance",
+    "diagonal_from_noise", "fit", "make_batch", "make_optimizer", "minibatch_indices",
+    "negative_log_likelihood", "nees_objective", "nll_objective", "parameterization",
+    "rate_objective", "read_params", "rmse_objective", "save_params", "scan_filter",
+    "schedule", "truth_objective", "valid_mask",
+]

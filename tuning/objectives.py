@@ -1,14 +1,232 @@
-"""Objectives for tuning. Each is a plain function of the parameters being fitted."""
+"""Objectives for tuning: plain functions ``objective(theta, batch) -> scalar``.
+
+A :class:`Batch` holds B logs padded to a common length T (``stack_steps``) together with
+their valid lengths; every objective takes the (B, T) validity mask
+``arange(T) < lengths[:, None]`` so that padded steps never count. The factories below
+(``nll_objective``, ``rmse_objective``, ``nees_objective``, ``truth_objective``,
+``rate_objective``) close over the static parts (model, parameterisation, options) and return
+such a plain function; any user function of the same signature can replace them in
+:func:`tuning.fit.fit`.
+
+Memory (``remat_chunk``): :func:`scan_filter` runs the filter as a scan over chunks of
+``remat_chunk`` steps with ``jax.checkpoint`` around each chunk's inner scan. Reverse mode
+then stores one belief per chunk plus, while it works on a chunk, that chunk's intermediates:
+O(T/c + c) instead of O(T) per-step residuals. Every objective reduces each step to a few
+numbers inside the scan (log-likelihood, squared error, NEES, estimated rate), so the
+covariances of all steps are never kept.
+"""
 
 from __future__ import annotations
 
+import math
+from typing import Callable, NamedTuple, Sequence
+
 import jax
 import jax.numpy as jnp
+from jax.scipy.linalg import cho_factor, cho_solve
 
 from jaxest.core import ekf
+from jaxest.core import data as core_data
 from jaxest.core.model import StateSpaceModel
-from jaxest.core.types import Array, Gaussian, PyTree, Steps
-from tuning.params import DiagonalNoise
+from jaxest.core.types import Array, Gaussian, PyTree, StepOutput, Steps
+from tuning.params import DiagonalNoise, Parameterization, Theta
+
+Objective = Callable[[Theta, "Batch"], Array]
+
+
+# --------------------------------------------------------------------------- data
+class Batch(NamedTuple):
+    """B logs padded to T steps, with everything an objective needs.
+
+    steps:   :class:`Steps` with leading axes (B, T).
+    lengths: (B,) int, valid steps per log (rows beyond are padding and never count).
+    params:  model params per log, leading axis B (e.g. stacked ``EstimatorParams``).
+    init:    prior per log, Gaussian mean (B, n), cov (B, n, n); None: the problem's
+             ``initial_belief(params, steps)`` (the biped: from the first IMU sample).
+    truth:   (B, T, n_truth) true states (synthetic logs) or None; n_truth <= n, state i of
+             the truth is state i of the filter.
+    truth_mask: (B, T) bool, True where the truth is valid (None: all valid steps).
+    """
+
+    steps: Steps
+    lengths: Array
+    params: PyTree
+    init: Gaussian | None = None
+    truth: Array | None = None
+    truth_mask: Array | None = None
+
+
+def make_batch(
+    steps: Sequence[Steps],
+    params: PyTree | Sequence[PyTree],
+    *,
+    init: Sequence[Gaussian] | Gaussian | None = None,
+    truth: Sequence[Array] | None = None,
+    truth_mask: Sequence[Array] | None = None,
+    length: int | None = None,
+) -> Batch:
+    """Pad and stack logs of unequal length into a :class:`Batch`.
+
+    steps: one :class:`Steps` per log (leading axis T_b). params: one params PyTree per log
+    (a list) or one shared PyTree (broadcast to every log). init: per log Gaussians, one
+    shared Gaussian, or None. truth: per log (T_b, n_truth) arrays; truth_mask per log (T_b,).
+    length: pad to this T (e.g. a multiple of ``remat_chunk``); default the longest log.
+    """
+    batch_steps, lengths = core_data.stack_steps(list(steps), length=length)
+    B, T = batch_steps.z.shape[:2]
+    if isinstance(params, list) or (isinstance(params, tuple) and not hasattr(params, "_fields")):
+        if len(params) != B:
+            raise ValueError(f"got {len(params)} params for {B} logs")
+        params_b = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params)
+    else:
+        params_b = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)),
+                                          params)
+    if init is None:
+        init_b = None
+    elif isinstance(init, Gaussian) and jnp.ndim(init.mean) == 1:
+        init_b = Gaussian(jnp.broadcast_to(init.mean, (B,) + init.mean.shape),
+                          jnp.broadcast_to(init.cov, (B,) + init.cov.shape))
+    else:
+        init_b = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *init)
+    tr = tm = None
+    if truth is not None:
+        def pad(a, fill):
+            a = jnp.asarray(a)
+            return jnp.concatenate([a, jnp.full((T - a.shape[0],) + a.shape[1:], fill, a.dtype)])
+
+        tr = jnp.stack([pad(jnp.asarray(x, jnp.float64), 0.0) for x in truth])
+        if truth_mask is None:
+            truth_mask = [jnp.ones(jnp.shape(x)[0], bool) for x in truth]
+        tm = jnp.stack([pad(jnp.asarray(x, bool), False) for x in truth_mask])
+    return Batch(batch_steps, lengths, params_b, init_b, tr, tm)
+
+
+def valid_mask(lengths: Array, T: int) -> Array:
+    """(B, T) bool: step t of log b is real data (t < lengths[b])."""
+    return jnp.arange(T)[None, :] < jnp.asarray(lengths)[:, None]
+
+
+def take(batch: Batch, idx: Array) -> Batch:
+    """The logs ``idx`` (k,) of a batch (a minibatch), inside or outside ``jit``."""
+    return jax.tree_util.tree_map(lambda a: a[idx], batch)
+
+
+# --------------------------------------------------------------------------- the problem
+class Problem(NamedTuple):
+    """The static parts every objective needs.
+
+    model: the :class:`StateSpaceModel`.
+    param: the :class:`~tuning.params.Parameterization`.
+    initial_belief: ``(params, steps) -> Gaussian`` for logs whose batch has ``init=None``
+        (the biped: :func:`jaxest.biped.estimator.initial_belief`); None: ``batch.init``
+        is required. A fitted P0 without ``p0_path`` replaces the prior's covariance.
+    """
+
+    model: StateSpaceModel
+    param: Parameterization
+    initial_belief: Callable[[PyTree, Steps], Gaussian] | None = None
+
+
+def _tuned(problem: Problem, theta: Theta, batch: Batch):
+    """(noise, params (B, ...), init (B, ...)) for the batch under theta."""
+    noise, params = problem.param.apply(theta, batch.params)
+    if batch.init is not None:
+        init = batch.init
+    elif problem.initial_belief is not None:
+        init = jax.vmap(problem.initial_belief)(params, batch.steps)
+    else:
+        raise ValueError("the batch has no init and the problem no initial_belief")
+    P0 = problem.param.P0(theta)
+    if P0 is not None:
+        init = init._replace(cov=jnp.broadcast_to(P0, init.cov.shape))
+    return noise, params, init
+
+
+# --------------------------------------------------------------------------- the scan
+def _pad_rows(tree: PyTree, n_pad: int, masked_steps: bool) -> PyTree:
+    """Append ``n_pad`` copies of the last row (masks False for Steps)."""
+    if n_pad == 0:
+        return tree
+    padded = jax.tree_util.tree_map(
+        lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad, axis=0)]), tree)
+    if masked_steps:
+        T = tree.mask.shape[0]
+        valid = (jnp.arange(T + n_pad) < T)[:, None]
+        padded = padded._replace(mask=padded.mask & valid)
+    return padded
+
+
+def scan_filter(
+    model: StateSpaceModel,
+    params: PyTree,
+    noise,
+    init: Gaussian,
+    steps: Steps,
+    per_step: Callable[[Gaussian, StepOutput, PyTree], PyTree],
+    extra: PyTree = None,
+    remat_chunk: int | None = None,
+) -> PyTree:
+    """Run the EKF over one log, keeping only ``per_step(posterior, out, extra_row)``.
+
+    steps: Steps with leading axis T; extra: PyTree with leading axis T (e.g. the truth) or
+    None. Returns the stacked per-step outputs (leading axis T). With ``remat_chunk = c``
+    the scan runs over ceil(T/c) chunks of c steps, each chunk's inner scan wrapped in
+    ``jax.checkpoint`` (padding to a multiple of c uses masked steps whose outputs are cut
+    off, so the result does not depend on c).
+    """
+    T = steps.z.shape[0]
+
+    def body(belief, xs):
+        row, ex = xs
+        posterior, out = ekf.step(model, params, noise, belief, row)
+        return posterior, per_step(posterior, out, ex)
+
+    if remat_chunk is None or remat_chunk >= T:
+        _, ys = jax.lax.scan(body, init, (steps, extra))
+        return ys
+
+    c = int(remat_chunk)
+    n_chunks = -(-T // c)
+    n_pad = n_chunks * c - T
+    xs = (_pad_rows(steps, n_pad, True), _pad_rows(extra, n_pad, False))
+    xs = jax.tree_util.tree_map(lambda a: a.reshape((n_chunks, c) + a.shape[1:]), xs)
+
+    @jax.checkpoint
+    def chunk(belief, xs_c):
+        return jax.lax.scan(body, belief, xs_c)
+
+    _, ys = jax.lax.scan(chunk, init, xs)
+    return jax.tree_util.tree_map(lambda a: a.reshape((n_chunks * c,) + a.shape[2:])[:T], ys)
+
+
+def _batch_scan(problem: Problem, theta: Theta, batch: Batch, per_step, extra,
+                remat_chunk: int | None):
+    noise, params, init = _tuned(problem, theta, batch)
+    run = lambda p, i, s, e: scan_filter(problem.model, p, noise, i, s, per_step, e,  # noqa
+                                         remat_chunk)
+    return jax.vmap(run)(params, init, batch.steps, extra)
+
+
+# --------------------------------------------------------------------------- (1) NLL
+def _ll_per_step(posterior: Gaussian, out: StepOutput, _) -> tuple[Array, Array]:
+    return out.log_likelihood, out.num_observed
+
+
+def nll_objective(problem: Problem, *, remat_chunk: int | None = None) -> Objective:
+    """Innovation negative log-likelihood per observed measurement component.
+
+    ``-sum_{b,k valid} log N(e_k; 0, S_k) / sum_{b,k valid} num_observed_k`` [nats per
+    component]. Needs no truth, so it works on real logs. Steps beyond a log's length are
+    excluded by the validity mask (they are masked predictions anyway, adding exactly 0).
+    """
+
+    def objective(theta: Theta, batch: Batch) -> Array:
+        ll, nobs = _batch_scan(problem, theta, batch, _ll_per_step, None, remat_chunk)
+        valid = valid_mask(batch.lengths, ll.shape[1])
+        return -jnp.sum(jnp.where(valid, ll, 0.0)) / jnp.maximum(
+            jnp.sum(jnp.where(valid, nobs, 0)), 1)
+
+    return objective
 
 
 def negative_log_likelihood(
@@ -20,11 +238,210 @@ def negative_log_likelihood(
 ) -> Array:
     """Innovation negative log-likelihood per observed measurement, averaged over a batch.
 
-    ``init`` and ``steps`` carry a leading batch axis B (padded logs are fine: masked rows
-    add nothing). Needs no ground truth, so it works on real logs. Returns a scalar:
-    ``-sum(loglik) / sum(num_observed)``.
+    The original functional form (shared params, :class:`DiagonalNoise`): ``init`` and
+    ``steps`` carry a leading batch axis B (padded logs are fine: masked rows add nothing).
+    Returns ``-sum(loglik) / sum(num_observed)``.
     """
     res = jax.vmap(ekf.filter, in_axes=(None, None, None, 0, 0))(
         model, params, noise_params.noise(), init, steps
     )
     return -jnp.sum(res.log_likelihood) / jnp.maximum(jnp.sum(res.num_observed), 1)
+
+
+# --------------------------------------------------------------------------- (2) truth
+def _truth_per_step(states: Sequence[int] | None):
+    def per_step(posterior: Gaussian, out: StepOutput, truth_row: Array):
+        k = truth_row.shape[-1]
+        e = posterior.mean[:k] - truth_row
+        idx = jnp.arange(k) if states is None else jnp.asarray(states)
+        es = e[idx]
+        Ps = posterior.cov[idx][:, idx]
+        q = jnp.dot(es, cho_solve(cho_factor(Ps, lower=True), es))
+        return e * e, q
+
+    return per_step
+
+
+def _truth_terms(problem, theta, batch, states, remat_chunk):
+    if batch.truth is None:
+        raise ValueError("this objective needs batch.truth (synthetic logs)")
+    sq, q = _batch_scan(problem, theta, batch, _truth_per_step(states), batch.truth,
+                        remat_chunk)
+    ok = valid_mask(batch.lengths, sq.shape[1])
+    if batch.truth_mask is not None:
+        ok = ok & batch.truth_mask
+    return sq, q, ok
+
+
+def weighted_rmse(sq: Array, ok: Array, weights: Array) -> Array:
+    """sqrt(sum_i w_i MSE_i / sum_i w_i), MSE_i over the steps where ``ok`` (B, T).
+
+    sq: (B, T, k) squared errors; weights (k,) (e.g. 1/scale_i^2 to make units comparable).
+    """
+    cnt = jnp.maximum(jnp.sum(ok), 1)
+    mse = jnp.sum(jnp.where(ok[..., None], sq, 0.0), axis=(0, 1)) / cnt
+    w = jnp.asarray(weights, sq.dtype)
+    return jnp.sqrt(jnp.sum(w * mse) / jnp.sum(w))
+
+
+def nees_calibration(q: Array, ok: Array, dof: int) -> Array:
+    """(log mean NEES - log dof)^2 over the steps where ``ok``: 0 for a consistent filter,
+    symmetric in over- and under-confidence by a factor."""
+    mean = jnp.sum(jnp.where(ok, q, 0.0)) / jnp.maximum(jnp.sum(ok), 1)
+    return (jnp.log(mean) - math.log(dof)) ** 2
+
+
+def rmse_objective(
+    problem: Problem, weights: Array, *, remat_chunk: int | None = None
+) -> Objective:
+    """Weighted state RMSE against the truth (:func:`weighted_rmse`), weights (n_truth,)."""
+
+    def objective(theta: Theta, batch: Batch) -> Array:
+        sq, _, ok = _truth_terms(problem, theta, batch, None, remat_chunk)
+        return weighted_rmse(sq, ok, weights)
+
+    return objective
+
+
+def nees_objective(
+    problem: Problem, *, states: Sequence[int] | None = None, remat_chunk: int | None = None
+) -> Objective:
+    """NEES calibration (:func:`nees_calibration`) of the marginal on ``states`` (default all
+    states with truth)."""
+
+    def objective(theta: Theta, batch: Batch) -> Array:
+        sq, q, ok = _truth_terms(problem, theta, batch, states, remat_chunk)
+        dof = sq.shape[-1] if states is None else len(states)
+        return nees_calibration(q, ok, dof)
+
+    return objective
+
+
+def truth_objective(
+    problem: Problem,
+    weights: Array,
+    *,
+    nees_weight: float = 1.0,
+    states: Sequence[int] | None = None,
+    remat_chunk: int | None = None,
+) -> Objective:
+    """``weighted_rmse + nees_weight * nees_calibration`` from one filter pass."""
+
+    def objective(theta: Theta, batch: Batch) -> Array:
+        sq, q, ok = _truth_terms(problem, theta, batch, states, remat_chunk)
+        dof = sq.shape[-1] if states is None else len(states)
+        return weighted_rmse(sq, ok, weights) + nees_weight * nees_calibration(q, ok, dof)
+
+    return objective
+
+
+# --------------------------------------------------------------------------- (3) the rate
+def zero_phase_lowpass(y: Array, valid: Array, tau_steps: float) -> Array:
+    """Forward-backward first-order low-pass of one log, zero phase lag.
+
+    y: (T, k) signal; valid: (T,) bool (a prefix: padding at the end); tau_steps: time
+    constant in steps. Invalid steps are replaced by the last valid sample first, so the
+    result on the valid steps does not depend on the padding.
+    """
+    a = 1.0 - math.exp(-1.0 / float(tau_steps))
+    last = jnp.maximum(jnp.sum(valid) - 1, 0)
+    y = jnp.where(valid[:, None], y, y[last])
+
+    def run(sig):
+        def body(s, x):
+            s = s + a * (x - s)
+            return s, s
+
+        return jax.lax.scan(body, sig[0], sig)[1]
+
+    fwd = run(y)
+    fwd = jnp.where(valid[:, None], fwd, fwd[last])  # constant extension: padding-proof
+    return run(fwd[::-1])[::-1]
+
+
+def rate_penalty(
+    est: Array,
+    measured: Array,
+    valid: Array,
+    *,
+    tau_steps: float = 10.0,
+    roughness_weight: float = 1.0,
+    lag_weight: float = 1.0,
+) -> Array:
+    """The thesis's aim for the rotation rate: a smooth trend with small phase lag.
+
+    est, measured: (B, T, k) estimated and measured rates [rad/s]; valid (B, T).
+
+    ``J = roughness_weight * R + lag_weight * L`` with
+
+    * roughness ``R = sum (Δ² est)² / sum (Δ² measured)²`` over steps whose neighbours are
+      valid: the second-difference energy of the estimate relative to the raw measurement's
+      (1 = as noisy as the gyro, -> 0 for a straight line);
+    * lag ``L = sum (est - ref)² / sum (measured - mean)²`` with ``ref`` the zero-phase
+      (forward-backward) low-pass of the measured rate, time constant ``tau_steps``: a trend
+      with lag τ differs from the zero-phase trend by about τ·d(ref)/dt, so L grows as τ², and
+      it also penalises bias. Both terms are dimensionless.
+    """
+    ref = jax.vmap(lambda y, v: zero_phase_lowpass(y, v, tau_steps))(measured, valid)
+    v3 = valid[:, 2:] & valid[:, 1:-1] & valid[:, :-2]
+
+    def d2(x):
+        return x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2]
+
+    rough = jnp.sum(jnp.where(v3[..., None], d2(est) ** 2, 0.0)) / jnp.maximum(
+        jnp.sum(jnp.where(v3[..., None], d2(measured) ** 2, 0.0)), 1e-300)
+    cnt = jnp.maximum(jnp.sum(valid), 1)
+    mean = jnp.sum(jnp.where(valid[..., None], measured, 0.0), axis=(0, 1)) / cnt
+    var = jnp.sum(jnp.where(valid[..., None], (measured - mean) ** 2, 0.0))
+    lag = jnp.sum(jnp.where(valid[..., None], (est - ref) ** 2, 0.0)) / jnp.maximum(var, 1e-300)
+    return roughness_weight * rough + lag_weight * lag
+
+
+def phase_lag(est: Array, ref: Array, max_lag: int) -> Array:
+    """Diagnostic (not differentiable): the lag in steps, 0..max_lag, maximising the
+    normalised cross-correlation (Pearson, over the overlap) of ``est`` (T,) with ``ref`` (T,)
+    shifted forward, i.e. est[k] ~ ref[k - lag]."""
+    T = est.shape[0]
+
+    def corr(lag):
+        a, b = est[lag:], ref[:T - lag]
+        a, b = a - jnp.mean(a), b - jnp.mean(b)
+        return jnp.sum(a * b) / jnp.sqrt(jnp.sum(a * a) * jnp.sum(b * b) + 1e-300)
+
+    return jnp.argmax(jnp.stack([corr(lag) for lag in range(max_lag + 1)]))
+
+
+def biped_measured_rate(steps: Steps) -> Array:
+    """(T, 2) the measured inclination rates (dphi_VIMS, dphi_SIMS) of biped Steps [rad/s]."""
+    return steps.u.imu.dphi
+
+
+BIPED_RATE_STATES = (3, 9)
+"""Indices of dphi_V and dphi_S in the biped state."""
+
+
+def rate_objective(
+    problem: Problem,
+    *,
+    rate_states: Sequence[int] = BIPED_RATE_STATES,
+    measured_rate: Callable[[Steps], Array] = biped_measured_rate,
+    tau_steps: float = 10.0,
+    roughness_weight: float = 1.0,
+    lag_weight: float = 1.0,
+    remat_chunk: int | None = None,
+) -> Objective:
+    """:func:`rate_penalty` of the filtered rates ``x[rate_states]`` against
+    ``measured_rate(steps) (T, k)`` (default the biped's gyro rates)."""
+    idx = jnp.asarray(rate_states)
+
+    def per_step(posterior: Gaussian, out: StepOutput, _):
+        return posterior.mean[idx]
+
+    def objective(theta: Theta, batch: Batch) -> Array:
+        est = _batch_scan(problem, theta, batch, per_step, None, remat_chunk)
+        measured = jax.vmap(measured_rate)(batch.steps)
+        valid = valid_mask(batch.lengths, est.shape[1])
+        return rate_penalty(est, measured, valid, tau_steps=tau_steps,
+                            roughness_weight=roughness_weight, lag_weight=lag_weight)
+
+    return objective

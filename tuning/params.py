@@ -1,14 +1,45 @@
-"""Unconstrained parameterisations of noise covariances for gradient descent."""
+"""Unconstrained parameterisations of what tuning fits: Q, R, P0 and selected model parameters.
+
+Everything is optax style: factories return NamedTuples of pure functions, the parameters
+themselves are a plain PyTree (:class:`Theta`) that gradient descent may move anywhere in
+R^k. Nothing holds state.
+
+Building blocks
+---------------
+* :func:`covariance` — one (d, d) covariance, block-diagonal over ``blocks`` (sizes), blocks
+  with the same ``groups`` id sharing one set of parameters (e.g. the biped's V and S planes).
+  ``kind="diag"``: log of the diagonal (variances). ``kind="cholesky"``: a lower Cholesky factor
+  per block with log-diagonal, ``Sigma = L L^T``, symmetric positive definite for every theta.
+* bounds on variances ``(lo, hi)`` (scalars or (d,) arrays, in the covariance's units):
+  ``bound_mode="clip"`` clips the log-variance in the map and :func:`project`-s theta back into
+  the box after each update; ``"sigmoid"`` maps theta smoothly onto ``(log lo, log hi)``.
+  For ``kind="cholesky"`` the bounds apply to ``L_ii^2`` (the conditional variances).
+* ``frozen`` (d,) bool: those diagonal entries (for Cholesky: those rows of L) keep their
+  initial value *by construction* (the map substitutes the initial raw value, so their
+  gradient is exactly zero), and :attr:`CovParam.trainable` marks them for the optimiser.
+* :func:`parameterization` — Q, R, optional P0 (diagonal) and optional model-parameter
+  multipliers ``exp(theta)`` of leaves of the model's ``params`` PyTree (dotted paths, e.g.
+  ``"biped.contact.c_cont"``), into one :class:`Parameterization` whose ``apply(theta,
+  params) -> (Noise, params)``.
+* :func:`biped_parameterization` — the same for :mod:`jaxest.biped.estimator`, block-diagonal
+  over the V and S planes (separate or shared blocks), P0 written into ``EstimatorParams.P0``.
+"""
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
-from jaxest.core.types import Array, Noise
+import jaxest  # noqa: F401  (float64)
+from jaxest.core.types import Array, Noise, PyTree
+
+_EPS_LOGIT = 1e-12
 
 
+# --------------------------------------------------------------------------- the old API
 class DiagonalNoise(NamedTuple):
     """Diagonal Q and R through their natural logarithms: any real vector is valid.
 
@@ -26,3 +57,447 @@ class DiagonalNoise(NamedTuple):
 def diagonal_from_noise(noise: Noise) -> DiagonalNoise:
     """The log-diagonal parameters of given (diagonal) covariances."""
     return DiagonalNoise(jnp.log(jnp.diagonal(noise.Q)), jnp.log(jnp.diagonal(noise.R)))
+
+
+# --------------------------------------------------------------------------- bounds
+class Bounds(NamedTuple):
+    """Box bounds ``lo <= value <= hi`` (value > 0: a variance or a multiplier).
+
+    lo, hi: scalars or arrays broadcastable to the parameter; mode "clip" or "sigmoid".
+    """
+
+    lo: Any
+    hi: Any
+    mode: str = "clip"
+
+
+def _check_mode(mode: str) -> str:
+    if mode not in ("clip", "sigmoid"):
+        raise ValueError(f"unknown bound mode {mode!r}: use 'clip' or 'sigmoid'")
+    return mode
+
+
+def _log_bounds(bounds: Bounds | None, shape: tuple[int, ...]):
+    if bounds is None:
+        return None
+    lo = np.broadcast_to(np.log(np.asarray(bounds.lo, np.float64)), shape)
+    hi = np.broadcast_to(np.log(np.asarray(bounds.hi, np.float64)), shape)
+    if np.any(lo >= hi):
+        raise ValueError(f"bounds need lo < hi, got {bounds.lo} and {bounds.hi}")
+    return jnp.asarray(lo), jnp.asarray(hi), _check_mode(bounds.mode)
+
+
+def _raw_to_log(raw: Array, lb) -> Array:
+    """Log-value of a raw (unconstrained) parameter under log-bounds ``lb``."""
+    if lb is None:
+        return raw
+    lo, hi, mode = lb
+    if mode == "clip":
+        return jnp.clip(raw, lo, hi)
+    return lo + (hi - lo) * jax.nn.sigmoid(raw)
+
+
+def _log_to_raw(logv: Array, lb) -> Array:
+    """Inverse of :func:`_raw_to_log` (values outside the bounds are moved into them)."""
+    if lb is None:
+        return logv
+    lo, hi, mode = lb
+    if mode == "clip":
+        return jnp.clip(logv, lo, hi)
+    s = jnp.clip((logv - lo) / (hi - lo), _EPS_LOGIT, 1.0 - _EPS_LOGIT)
+    return jnp.log(s) - jnp.log1p(-s)
+
+
+def _project_raw(raw: Array, lb) -> Array:
+    if lb is None or lb[2] != "clip":
+        return raw
+    return jnp.clip(raw, lb[0], lb[1])
+
+
+# --------------------------------------------------------------------------- covariances
+class CovParam(NamedTuple):
+    """One parameterised (d, d) covariance (see :func:`covariance`). Pure functions:
+
+    init() -> raw: the unconstrained parameters at the initial covariance (a tuple with one
+        entry per group: ``log_var (s,)`` for "diag", ``(log_diag (s,), off (s(s-1)/2,))``
+        for "cholesky").
+    matrix(raw) -> (d, d) SPD covariance.
+    encode(Sigma (d, d)) -> raw: the parameters of a given covariance (first block of each
+        group; frozen entries are ignored by ``matrix``).
+    trainable() -> bool tree like ``init()``: False where frozen.
+    project(raw) -> raw: back into the bounds (clip mode; identity otherwise).
+    describe(raw) -> dict: JSON-ready ``{"diag": [...]}`` (+ ``"full"`` for Cholesky).
+    layout: dict with kind, blocks and groups (for the output file).
+    """
+
+    init: Callable[[], PyTree]
+    matrix: Callable[[PyTree], Array]
+    encode: Callable[[Array], PyTree]
+    trainable: Callable[[], PyTree]
+    project: Callable[[PyTree], PyTree]
+    describe: Callable[[PyTree], dict]
+    layout: dict
+
+
+def _tril_indices(s: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.tril_indices(s, -1)
+
+
+def covariance(
+    init: Array,
+    *,
+    kind: str = "diag",
+    blocks: Sequence[int] | None = None,
+    groups: Sequence[int] | None = None,
+    bounds: Bounds | None = None,
+    frozen: Array | None = None,
+) -> CovParam:
+    """Factory of a parameterised covariance, block-diagonal over ``blocks``.
+
+    init: (d, d) initial covariance (only its diagonal blocks are used; "diag" uses only the
+        diagonal). blocks: block sizes summing to d (default one block). groups: one id per
+        block; blocks with equal ids share parameters and must have equal sizes (default: all
+        separate). The initial value of a shared group is the geometric mean of its blocks'
+        variances (diag) or the Cholesky factor of the mean block (cholesky).
+    bounds: on the variances (diag) or on ``L_ii^2`` (cholesky), :class:`Bounds`, with lo/hi
+        scalars or (d,) arrays (a group uses the entries of its first block).
+    frozen: (d,) bool; a group's entry is frozen where its first block's is.
+    """
+    init = jnp.asarray(init, jnp.float64)
+    d = init.shape[0]
+    if kind not in ("diag", "cholesky"):
+        raise ValueError(f"unknown covariance kind {kind!r}: use 'diag' or 'cholesky'")
+    blocks = [d] if blocks is None else [int(b) for b in blocks]
+    if sum(blocks) != d:
+        raise ValueError(f"block sizes {blocks} do not sum to the dimension {d}")
+    groups = list(range(len(blocks))) if groups is None else [int(g) for g in groups]
+    if len(groups) != len(blocks):
+        raise ValueError("need one group id per block")
+    starts = np.concatenate([[0], np.cumsum(blocks)[:-1]]).astype(int)
+    gids = sorted(set(groups), key=groups.index)  # in order of first appearance
+    members = {g: [b for b in range(len(blocks)) if groups[b] == g] for g in gids}
+    for g, bs in members.items():
+        if len({blocks[b] for b in bs}) != 1:
+            raise ValueError(f"blocks of shared group {g} have different sizes")
+    size = {g: blocks[members[g][0]] for g in gids}
+    first = {g: np.arange(starts[members[g][0]], starts[members[g][0]] + size[g]) for g in gids}
+
+    frozen_full = np.zeros(d, bool) if frozen is None else np.asarray(frozen, bool)
+    if frozen_full.shape != (d,):
+        raise ValueError(f"frozen must have shape ({d},), got {frozen_full.shape}")
+    if bounds is not None:
+        lo_full = np.broadcast_to(np.asarray(bounds.lo, np.float64), (d,))
+        hi_full = np.broadcast_to(np.asarray(bounds.hi, np.float64), (d,))
+        lbs = {g: _log_bounds(Bounds(lo_full[first[g]], hi_full[first[g]], bounds.mode),
+                              (size[g],)) for g in gids}
+    else:
+        lbs = {g: None for g in gids}
+    frz = {g: jnp.asarray(frozen_full[first[g]]) for g in gids}
+
+    def block(M: Array, b: int) -> Array:
+        s0 = starts[b]
+        return M[s0:s0 + blocks[b], s0:s0 + blocks[b]]
+
+    def encode(M: Array) -> tuple:
+        M = jnp.asarray(M, jnp.float64)
+        out = []
+        for g in gids:
+            Mg = block(M, members[g][0])
+            if kind == "diag":
+                out.append(_log_to_raw(jnp.log(jnp.diagonal(Mg)), lbs[g]))
+            else:
+                L = jnp.linalg.cholesky(Mg)
+                i, j = _tril_indices(size[g])
+                out.append((_log_to_raw(jnp.log(jnp.diagonal(L) ** 2), lbs[g]), L[i, j]))
+        return tuple(out)
+
+    def initial_raw() -> tuple:
+        out = []
+        for g in gids:
+            bl = [block(init, b) for b in members[g]]
+            if kind == "diag":
+                logv = jnp.mean(jnp.stack([jnp.log(jnp.diagonal(x)) for x in bl]), axis=0)
+                out.append(_log_to_raw(logv, lbs[g]))
+            else:
+                L = jnp.linalg.cholesky(jnp.mean(jnp.stack(bl), axis=0))
+                i, j = _tril_indices(size[g])
+                out.append((_log_to_raw(jnp.log(jnp.diagonal(L) ** 2), lbs[g]), L[i, j]))
+        return tuple(out)
+
+    raw0 = initial_raw()
+
+    def effective(raw: tuple) -> tuple:
+        """Raw parameters with frozen entries replaced by their initial (constant) values."""
+        out = []
+        for k, g in enumerate(gids):
+            if kind == "diag":
+                out.append(jnp.where(frz[g], raw0[k], raw[k]))
+            else:
+                i, _ = _tril_indices(size[g])
+                out.append((jnp.where(frz[g], raw0[k][0], raw[k][0]),
+                            jnp.where(frz[g][i], raw0[k][1], raw[k][1])))
+        return tuple(out)
+
+    def group_matrix(k: int, g: int, r) -> Array:
+        if kind == "diag":
+            return jnp.diag(jnp.exp(_raw_to_log(r, lbs[g])))
+        logd, off = r
+        s = size[g]
+        i, j = _tril_indices(s)
+        L = jnp.diag(jnp.exp(0.5 * _raw_to_log(logd, lbs[g]))).at[i, j].set(off)
+        return L @ L.T
+
+    def matrix(raw: tuple) -> Array:
+        raw = effective(raw)
+        mats = {g: group_matrix(k, g, raw[k]) for k, g in enumerate(gids)}
+        return jax.scipy.linalg.block_diag(*[mats[groups[b]] for b in range(len(blocks))])
+
+    def trainable() -> tuple:
+        out = []
+        for g in gids:
+            t = ~np.asarray(frz[g])
+            if kind == "diag":
+                out.append(jnp.asarray(t))
+            else:
+                i, _ = _tril_indices(size[g])
+                out.append((jnp.asarray(t), jnp.asarray(t[i])))
+        return tuple(out)
+
+    def project(raw: tuple) -> tuple:
+        out = []
+        for k, g in enumerate(gids):
+            if kind == "diag":
+                out.append(_project_raw(raw[k], lbs[g]))
+            else:
+                out.append((_project_raw(raw[k][0], lbs[g]), raw[k][1]))
+        return tuple(out)
+
+    def describe(raw: tuple) -> dict:
+        M = np.asarray(matrix(raw))
+        out = {"diag": [float(v) for v in np.diagonal(M)]}
+        if kind == "cholesky":
+            out["full"] = [[float(v) for v in row] for row in M]
+        return out
+
+    layout = {"kind": kind, "blocks": blocks, "groups": groups,
+              "frozen": [int(i) for i in np.flatnonzero(frozen_full)],
+              "bounds": None if bounds is None else {
+                  "lo": np.asarray(bounds.lo, float).tolist(),
+                  "hi": np.asarray(bounds.hi, float).tolist(), "mode": bounds.mode}}
+    return CovParam(initial_raw, matrix, encode, trainable, project, describe, layout)
+
+
+# --------------------------------------------------------------------------- PyTree paths
+def get_path(tree: PyTree, path: str) -> Any:
+    """The leaf at a dotted path of NamedTuple fields / dict keys, e.g. ``"biped.robot.m"``."""
+    for name in path.split("."):
+        tree = tree[name] if isinstance(tree, Mapping) else getattr(tree, name)
+    return tree
+
+
+def set_path(tree: PyTree, path: str, value: Any) -> PyTree:
+    """A copy of ``tree`` with the leaf at ``path`` replaced by ``value``."""
+    head, _, rest = path.partition(".")
+    child = tree[head] if isinstance(tree, Mapping) else getattr(tree, head)
+    new = value if not rest else set_path(child, rest, value)
+    if isinstance(tree, Mapping):
+        return {**tree, head: new}
+    return tree._replace(**{head: new})
+
+
+# --------------------------------------------------------------------------- the whole theta
+class Theta(NamedTuple):
+    """The unconstrained parameters gradient descent moves (a PyTree).
+
+    Q, R: raw parameters of the covariances (see :class:`CovParam`).
+    P0: raw parameters of the prior covariance, ``()`` when not fitted.
+    model: ``{name: () log-multiplier}`` of model parameters, ``{}`` when none.
+    """
+
+    Q: PyTree
+    R: PyTree
+    P0: PyTree
+    model: dict
+
+
+class Parameterization(NamedTuple):
+    """What is fitted and how it maps to the filter's inputs (see :func:`parameterization`).
+
+    init() -> Theta at the initial values.
+    noise(theta) -> Noise(Q (nw, nw), R (nv, nv)).
+    P0(theta) -> (n, n) prior covariance, or None when P0 is not fitted.
+    params(theta, params) -> params with the multipliers applied (and P0 written to
+        ``p0_path`` if set); works on per-log params with a leading batch axis too.
+    apply(theta, params) -> (Noise, params).
+    multipliers(theta) -> {name: () multiplier} (bounded), the factors applied.
+    trainable() -> bool tree like ``init()`` (False = frozen, gradient zeroed).
+    project(theta) -> theta clipped into its bounds (apply after each optimiser update).
+    describe(theta) -> JSON-ready dict of the fitted values (Q_diag, R_diag, ...).
+    layout: JSON-ready description of the parameterisation itself.
+    """
+
+    init: Callable[[], Theta]
+    noise: Callable[[Theta], Noise]
+    P0: Callable[[Theta], Array | None]
+    params: Callable[[Theta, PyTree], PyTree]
+    apply: Callable[[Theta, PyTree], tuple[Noise, PyTree]]
+    multipliers: Callable[[Theta], dict]
+    trainable: Callable[[], Theta]
+    project: Callable[[Theta], Theta]
+    describe: Callable[[Theta], dict]
+    layout: dict
+
+
+def parameterization(
+    noise0: Noise,
+    *,
+    q: CovParam | None = None,
+    r: CovParam | None = None,
+    p0: CovParam | None = None,
+    p0_path: str | None = None,
+    model_params: Mapping[str, str] | Sequence[str] = (),
+    model_bounds: Mapping[str, Bounds] | None = None,
+) -> Parameterization:
+    """Assemble the full parameterisation.
+
+    noise0: initial Noise (used for the default log-diagonal ``q``/``r``).
+    q, r, p0: :class:`CovParam` (from :func:`covariance`); ``p0=None`` leaves P0 alone.
+    p0_path: dotted path of the prior covariance inside the model params (the biped's
+        ``"P0"``); None: the objective takes :meth:`Parameterization.P0` itself.
+    model_params: names or ``{name: dotted path}`` of params leaves fitted as log-scale
+        multipliers ``leaf * exp(theta[name])`` (theta = 0 is the initial value).
+    model_bounds: ``{name: Bounds}`` on the multipliers (e.g. ``Bounds(0.5, 2.0)``).
+    """
+    q = covariance(noise0.Q) if q is None else q
+    r = covariance(noise0.R) if r is None else r
+    paths = dict(model_params) if isinstance(model_params, Mapping) else {
+        p: p for p in model_params}
+    model_bounds = dict(model_bounds or {})
+    unknown = set(model_bounds) - set(paths)
+    if unknown:
+        raise ValueError(f"bounds for parameters that are not fitted: {sorted(unknown)}")
+    mlb = {k: _log_bounds(model_bounds.get(k), ()) for k in paths}
+
+    def init() -> Theta:
+        return Theta(q.init(), r.init(), () if p0 is None else p0.init(),
+                     {k: _log_to_raw(jnp.zeros(()), mlb[k]) for k in paths})
+
+    def noise(theta: Theta) -> Noise:
+        return Noise(q.matrix(theta.Q), r.matrix(theta.R))
+
+    def P0(theta: Theta) -> Array | None:
+        return None if p0 is None else p0.matrix(theta.P0)
+
+    def multipliers(theta: Theta) -> dict:
+        return {k: jnp.exp(_raw_to_log(theta.model[k], mlb[k])) for k in paths}
+
+    def params(theta: Theta, base: PyTree) -> PyTree:
+        out = base
+        for k, f in multipliers(theta).items():
+            out = set_path(out, paths[k], get_path(out, paths[k]) * f)
+        if p0 is not None and p0_path is not None:
+            old = get_path(out, p0_path)
+            out = set_path(out, p0_path, jnp.broadcast_to(P0(theta), jnp.shape(old)))
+        return out
+
+    def apply(theta: Theta, base: PyTree) -> tuple[Noise, PyTree]:
+        return noise(theta), params(theta, base)
+
+    def trainable() -> Theta:
+        return Theta(q.trainable(), r.trainable(), () if p0 is None else p0.trainable(),
+                     {k: jnp.asarray(True) for k in paths})
+
+    def project(theta: Theta) -> Theta:
+        return Theta(q.project(theta.Q), r.project(theta.R),
+                     () if p0 is None else p0.project(theta.P0),
+                     {k: _project_raw(theta.model[k], mlb[k]) for k in paths})
+
+    def describe(theta: Theta) -> dict:
+        dq, dr = q.describe(theta.Q), r.describe(theta.R)
+        out = {"Q_diag": dq["diag"], "R_diag": dr["diag"]}
+        if "full" in dq:
+            out["Q_full"] = dq["full"]
+        if "full" in dr:
+            out["R_full"] = dr["full"]
+        if p0 is not None:
+            out["P0_diag"] = p0.describe(theta.P0)["diag"]
+        if paths:
+            out["model_multipliers"] = {k: float(v) for k, v in multipliers(theta).items()}
+            out["model_paths"] = dict(paths)
+        return out
+
+    layout = {"Q": q.layout, "R": r.layout, "P0": None if p0 is None else p0.layout,
+              "model": {k: {"path": paths[k], "bounds": None if k not in model_bounds else {
+                  "lo": float(model_bounds[k].lo), "hi": float(model_bounds[k].hi),
+                  "mode": model_bounds[k].mode}} for k in paths}}
+    return Parameterization(init, noise, P0, params, apply, multipliers, trainable, project,
+                            describe, layout)
+
+
+# --------------------------------------------------------------------------- the biped
+BIPED_MODEL_PATHS: dict[str, str] = {
+    "c_cont": "biped.contact.c_cont",  # contact stiffness [N/m]
+    "d_cont": "biped.contact.d_cont",  # contact damping [N s/m]
+    "mu0": "biped.contact.mu0",  # friction coefficient [-]
+    "m": "biped.robot.m",  # robot mass [kg]
+    "theta_V": "biped.robot.theta_V",  # inertia about x [kg m^2]
+    "theta_S": "biped.robot.theta_S",  # inertia about y [kg m^2]
+    "gamma": "gamma",  # weighting of the planes' vertical quantities [-]
+}
+"""Short names of :class:`~jaxest.biped.estimator.EstimatorParams` leaves that can be fitted."""
+
+
+def plane_layout(config: Any, share_planes: bool, dim: int) -> tuple[list[int], list[int]]:
+    """Blocks and groups of a biped covariance of dimension ``dim``: (V, S[, force])."""
+    half = 6 if dim in (12, 14) else dim // 2
+    if dim == 2 * half:
+        blocks = [half, half]
+    else:
+        blocks = [half, half, dim - 2 * half]
+    groups = [0, 0 if share_planes else 1] + ([2] if len(blocks) == 3 else [])
+    return blocks, groups
+
+
+def biped_parameterization(
+    config: Any,
+    noise0: Noise,
+    params0: Any | None = None,
+    *,
+    kind: str = "diag",
+    share_planes: bool = False,
+    fit_P0: bool = False,
+    model_params: Sequence[str] | Mapping[str, str] = (),
+    q_bounds: Bounds | None = None,
+    r_bounds: Bounds | None = None,
+    p0_bounds: Bounds | None = None,
+    model_bounds: Mapping[str, Bounds] | None = None,
+    frozen_q: Array | None = None,
+    frozen_r: Array | None = None,
+) -> Parameterization:
+    """The parameterisation for :mod:`jaxest.biped.estimator` with ``config``.
+
+    Q (n, n) and R (m, m) are block-diagonal over the V and S planes (and the external-force
+    block if configured); ``share_planes=True`` fits one block for both planes (the initial
+    value is the geometric mean of the two presets). ``kind``: "diag" or "cholesky" (per
+    block). ``fit_P0`` fits diag(P0) (``params0.P0`` is the initial value, written into
+    ``EstimatorParams.P0``). ``model_params``: short names of :data:`BIPED_MODEL_PATHS` (or
+    ``{name: path}``) fitted as multipliers.
+    """
+    n, m = noise0.Q.shape[0], noise0.R.shape[0]
+    qb, qg = plane_layout(config, share_planes, n)
+    rb, rg = plane_layout(config, share_planes, m)
+    q = covariance(noise0.Q, kind=kind, blocks=qb, groups=qg, bounds=q_bounds, frozen=frozen_q)
+    r = covariance(noise0.R, kind=kind, blocks=rb, groups=rg, bounds=r_bounds, frozen=frozen_r)
+    p0 = None
+    if fit_P0:
+        if params0 is None:
+            raise ValueError("fit_P0 needs params0 (its P0 is the initial value)")
+        P0 = jnp.asarray(params0.P0)
+        P0 = P0.reshape((-1,) + P0.shape[-2:])[0]
+        p0 = covariance(P0, kind="diag", blocks=qb, groups=qg, bounds=p0_bounds)
+    if isinstance(model_params, Mapping):
+        paths = dict(model_params)
+    else:
+        paths = {k: BIPED_MODEL_PATHS.get(k, k) for k in model_params}
+    return parameterization(noise0, q=q, r=r, p0=p0, p0_path="P0" if fit_P0 else None,
+                            model_params=paths, model_bounds=model_bounds)

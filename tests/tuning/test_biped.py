@@ -1,0 +1,126 @@
+"""The biped estimator: a smoke fit through ``tune_command`` on a tiny standing log written to
+MCAP (reduces the NLL, writes a file that ``jaxest.pipeline`` accepts), and, where the
+simulator is available, the truth objective on a simulated log."""
+
+import io as _io
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jaxest import examples as ex
+from jaxest import io as jio
+from jaxest import pipeline
+from jaxest.biped import estimator as E
+from tuning import output
+from tuning.cli import tune_command
+
+T0 = 1_700_000_000_000_000_000
+STEP = 2_000_000  # 500 Hz
+
+
+def standing_log_arrays(T: int, seed: int = 0) -> dict:
+    """A robot standing still in double support, IMU at 200 Hz in the 500 Hz loop; truth: all
+    offsets and rates zero."""
+    x_mid = (-0.235 + 0.045) / 2
+    z3 = np.zeros((T, 3))
+    rng = np.random.default_rng(seed)
+    d = {
+        "t_ns": T0 + np.arange(T, dtype=np.int64) * STEP,
+        "com_position": np.tile([x_mid, 0.0, 0.9], (T, 1)), "com_velocity": z3,
+        "com_acceleration": z3, "right_foot_position": np.tile([0, -0.1, 0.0], (T, 1)),
+        "right_foot_velocity": z3, "left_foot_position": np.tile([0, 0.1, 0.0], (T, 1)),
+        "left_foot_velocity": z3, "torso_tilt": np.zeros((T, 2)),
+        "torso_tilt_rate": np.zeros((T, 2)), "torso_tilt_acceleration": np.zeros((T, 2)),
+        "torso_yaw": np.zeros(T), "foot_tilt_correction": np.zeros((T, 4)),
+        "foot_tilt_correction_rate": np.zeros((T, 4)), "foot_height_correction": np.zeros((T, 2)),
+        "switch": np.zeros(T, bool), "switch_shift": np.zeros((T, 2)), "switch_yaw": np.zeros(T),
+        "imu_orientation": np.tile([0, 0, 0, 1.0], (T, 1)),
+        "imu_angular_velocity": 0.01 * rng.normal(size=(T, 3)),
+        "imu_linear_acceleration": np.tile([0, 0, 9.81], (T, 1)) + 0.05 * rng.normal(size=(T, 3)),
+        "imu_mask": np.asarray(ex.rate_mask(T)),
+    }
+    return d
+
+
+def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path):
+    paths = []
+    for seed, T in ((0, 200), (1, 170)):  # unequal lengths: padded and masked
+        p = tmp_path / f"stand{seed}.mcap"
+        jio.write_log(p, standing_log_arrays(T, seed), source="sim", scenario="stand")
+        paths.append(str(p))
+    out = tmp_path / "tuned.json"
+    text = _io.StringIO()
+    # theta=0: the thesis's explicit Euler (table F.3), which compiles ~3x faster than Newton
+    rc = tune_command(paths, str(out), steps=3, lr=0.05, theta=0.0, warmup=0, progress=False,
+                      stream=text)
+    assert rc == 0, text.getvalue()
+    assert "train loss" in text.getvalue() and "ms/step" in text.getvalue()
+
+    data = json.loads(out.read_text())
+    assert data["version"] == 1
+    assert data["config"]["model"] == "KON" and data["config"]["n"] == 12
+    fo = data["fitted_on"]
+    assert fo["train"] == paths and fo["objective"] == "nll" and fo["steps"] == 3
+    assert fo["final_train_loss"] < fo["initial_train_loss"]
+    # the pipeline reads it back
+    tuned = pipeline.load_params(out)
+    config = E.EstimatorConfig()
+    noise = pipeline.noise_for("SIM", config, tuned)
+    assert noise.Q.shape == (12, 12) and noise.R.shape == (12, 12)
+    assert not np.allclose(np.diagonal(noise.Q), np.diagonal(E.noise_preset("SIM", config).Q))
+    assert output.read_params(out)["R_diag"] == tuned["R_diag"]
+    with pytest.raises(ValueError):  # another variant's estimator refuses it
+        pipeline.noise_for("SIM", E.EstimatorConfig(meas="ACC"), tuned)
+    # bad input gives exit code 2 and no file
+    assert tune_command(paths, str(tmp_path / "x.json"), objective="bogus") == 2
+    assert tune_command([str(tmp_path / "missing.mcap")], str(tmp_path / "x.json")) == 2
+    assert not (tmp_path / "x.json").exists()
+
+
+def _simulated_log(path, name: str, seed: int, duration: float) -> None:
+    """Simulate a scenario with :mod:`jaxest.biped.simulate` and write it as a log with truth."""
+    from jaxest.biped import simulate as S
+
+    sim = jax.device_get(S.simulate_scenario(name, seed=seed, duration=duration))
+    t = np.asarray(sim.t_plan)
+    T = t.shape[0]
+    k = np.searchsorted(t, np.asarray(sim.t_imu) + 1e-9, side="right") - 1
+    ok = k >= 0
+    d = {"t": t}
+    d.update({key: np.asarray(v) for key, v in sim.plan.items()})
+    mask = np.zeros(T, bool)
+    mask[k[ok]] = True
+    for name_, width in (("orientation", 4), ("angular_velocity", 3),
+                         ("linear_acceleration", 3)):
+        a = np.full((T, width), np.nan)
+        a[k[ok]] = np.asarray(sim.imu[name_])[ok]
+        d["imu_" + name_] = np.where(mask[:, None], a, 0.0)
+    d["imu_mask"] = mask
+    tr = sim.truth
+    d["truth"] = jio.Truth(np.asarray(tr["x_V"]), np.asarray(tr["x_S"]),
+                           np.asarray(tr["com_position"]), np.asarray(tr["com_velocity"]),
+                           np.asarray(tr["external_force"]), mask=np.ones(T, bool))
+    jio.write_log(path, d, robot={k_: float(v) for k_, v in sim.robot.items()}
+                  if isinstance(sim.robot, dict) else None, source="sim", scenario=name)
+
+
+@pytest.mark.skipif(
+    not __import__("os").environ.get("JAXEST_SLOW_TESTS"),
+    reason="~60 s of compilation (simulator + truth objective); set JAXEST_SLOW_TESTS=1")
+def test_truth_objective_smoke_fit_on_a_simulated_walk(tmp_path):
+    S = pytest.importorskip("jaxest.biped.simulate")
+    if not hasattr(S, "simulate_scenario"):
+        pytest.skip("the simulator has no simulate_scenario yet")
+    p = tmp_path / "walk.mcap"
+    _simulated_log(p, "walk", 0, 0.4)
+    out = tmp_path / "tuned.json"
+    text = _io.StringIO()
+    rc = tune_command([str(p)], str(out), objective="truth", steps=3, lr=0.05, theta=0.0,
+                      warmup=0, progress=False, stream=text)
+    assert rc == 0, text.getvalue()
+    fo = json.loads(out.read_text())["fitted_on"]
+    assert fo["objective"] == "truth"
+    assert np.isfinite(fo["initial_train_loss"])
+    assert fo["final_train_loss"] < fo["initial_train_loss"]

@@ -1,0 +1,175 @@
+"""``jaxest tune``: fit Q and R (and optionally P0, model parameters) on logs.
+
+:func:`tune_command` takes plain arguments so that the command-line layer only forwards
+them; it prints a summary and returns an exit code (0 ok, 2 bad input).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Sequence
+
+import numpy as np
+
+import jaxest  # noqa: F401  (float64)
+from jaxest import io, pipeline
+from jaxest.biped import estimator as E
+from jaxest.core.theta import ThetaConfig
+from tuning import objectives as O
+from tuning import output
+from tuning.fit import FitConfig, fit
+from tuning.params import biped_parameterization
+
+OBJECTIVES = ("nll", "truth", "rate")
+
+TRUTH_SCALES = np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05] * 2)
+"""Error scales of the truth objective per base state [rad, m, m, rad/s, m/s, m/s], both planes:
+the weights are 1/scale^2."""
+
+
+def _read(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
+          need_truth: bool):
+    logs = [io.read_log(p, require_ft=config.model == "KMS", require_truth=need_truth)
+            for p in paths]
+    src = [pipeline.source_preset(lg, source) for lg in logs]
+    steps = [pipeline.steps_from_log(lg, config) for lg in logs]
+    params = [pipeline.params_from_log(lg, s, config) for lg, s in zip(logs, src)]
+    return logs, src, steps, params
+
+
+def _batch(logs, steps, params, remat_chunk: int | None, need_truth: bool) -> O.Batch:
+    T = max(int(s.z.shape[0]) for s in steps)
+    if remat_chunk:
+        T = -(-T // remat_chunk) * remat_chunk
+    truth = mask = None
+    if need_truth:
+        truth = [np.concatenate([lg.truth.x_V, lg.truth.x_S], axis=1) for lg in logs]
+        mask = [np.asarray(lg.truth.mask, bool) for lg in logs]
+    return O.make_batch(steps, list(params), truth=truth, truth_mask=mask, length=T)
+
+
+def tune_command(
+    logs: list[str],
+    out: str,
+    model: str = "KON",
+    meas: str = "FULL",
+    objective: str = "nll",
+    steps: int = 200,
+    val: list[str] | None = None,
+    lr: float = 0.05,
+    batch_size: int | None = None,
+    seed: int = 0,
+    resume: str | None = None,
+    checkpoint: str | None = None,
+    remat_chunk: int | None = None,
+    *,
+    source: str | None = None,
+    external_force: bool = False,
+    kind: str = "diag",
+    share_planes: bool = False,
+    fit_p0: bool = False,
+    model_params: Sequence[str] = (),
+    theta: float | None = None,
+    warmup: int = 10,
+    patience: int | None = None,
+    progress: bool | str = True,
+    stream=None,
+) -> int:
+    """Fit the biped estimator's noise on ``logs`` and write ``out`` (JSON, see
+    :mod:`tuning.output`).
+
+    logs / val: MCAP logs (LOG_FORMAT.md) for training / validation (early stopping with
+    ``patience``). model, meas, external_force: the estimator variant. objective: "nll"
+    (innovation likelihood, any log), "truth" (weighted RMSE + NEES calibration, synthetic
+    logs with /truth), "rate" (smooth, low-lag rotation rate). steps, lr, batch_size, seed,
+    warmup: the optimiser. resume / checkpoint: npz checkpoint to continue from / to write.
+    remat_chunk: steps per rematerialised chunk (long logs). source: "SIM"/"REAL" presets
+    (default from the log). kind: "diag" or "cholesky"; share_planes: one block for V and S;
+    fit_p0: also fit diag(P0); model_params: e.g. ("c_cont", "d_cont") multipliers. theta:
+    theta-method parameter of the transition (None: the estimator's implicit Euler; 0: the
+    thesis's explicit Euler, much faster to compile). Returns the exit code.
+    """
+    stream = sys.stdout if stream is None else stream
+    err = sys.stderr
+    if objective not in OBJECTIVES:
+        print(f"error: unknown objective {objective!r}; use one of {', '.join(OBJECTIVES)}",
+              file=err)
+        return 2
+    if not logs:
+        print("error: no training logs given", file=err)
+        return 2
+    cfg_kw = {}
+    if theta is not None:
+        base = E.EstimatorConfig().theta
+        cfg_kw["theta"] = ThetaConfig(theta=float(theta), solver=base.solver, tol=base.tol,
+                                      max_iter=base.max_iter)
+    try:
+        config = E.EstimatorConfig(model=model.upper(), meas=meas.upper(),
+                                   external_force=external_force, **cfg_kw)
+        need_truth = objective == "truth"
+        t0 = time.perf_counter()
+        tr_logs, src, tr_steps, tr_params = _read(logs, config, source, need_truth)
+        train = _batch(tr_logs, tr_steps, tr_params, remat_chunk, need_truth)
+        vbatch = None
+        if val:
+            v_logs, _, v_steps, v_params = _read(val, config, source, need_truth)
+            vbatch = _batch(v_logs, v_steps, v_params, remat_chunk, need_truth)
+        t_read = time.perf_counter() - t0
+    except (OSError, ValueError) as exc:  # LogFormatError is a ValueError
+        print(f"error: {exc}", file=err)
+        return 2
+    if len(set(src)) > 1:
+        print(f"warning: logs mix presets {sorted(set(src))}; initial noise from {src[0]}",
+              file=err)
+
+    noise0 = E.noise_preset(src[0], config)
+    try:
+        param = biped_parameterization(config, noise0, tr_params[0], kind=kind,
+                                       share_planes=share_planes, fit_P0=fit_p0,
+                                       model_params=tuple(model_params))
+    except ValueError as exc:
+        print(f"error: {exc}", file=err)
+        return 2
+    problem = O.Problem(E.make_model(config), param, E.initial_belief)
+    if objective == "nll":
+        obj = O.nll_objective(problem, remat_chunk=remat_chunk)
+    elif objective == "truth":
+        n_tr = train.truth.shape[-1]
+        obj = O.truth_objective(problem, 1.0 / TRUTH_SCALES[:n_tr] ** 2,
+                                remat_chunk=remat_chunk)
+    else:
+        obj = O.rate_objective(problem, remat_chunk=remat_chunk)
+
+    fcfg = FitConfig(steps=int(steps), learning_rate=float(lr), warmup_steps=int(warmup),
+                     batch_size=batch_size, seed=int(seed), patience=patience,
+                     checkpoint=checkpoint, progress=progress)
+    try:
+        res = fit(obj, param.init(), train, vbatch, fcfg, trainable=param.trainable(),
+                  project=param.project, resume=resume)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=err)
+        return 2
+
+    output.save_params(out, param, res.theta,
+                       config=output.estimator_config_dict(config, src[0]),
+                       train=logs, val=val or (), objective=objective, result=res,
+                       extra={"remat_chunk": remat_chunk, "batch_size": batch_size,
+                              "learning_rate": lr, "seed": seed})
+    times = res.step_time
+    per_step = float(np.median(times[1:])) if times.size > 1 else float(times[0])
+
+    def fmt(a, b):
+        return f"{a:.6g} -> {b:.6g}" if b is not None else f"{a:.6g}"
+
+    print(f"tuned {len(logs)} log(s), {int(train.steps.z.shape[1])} steps each (padded), "
+          f"objective {objective}, {res.step} optimiser steps"
+          + (" (stopped early)" if res.stopped_early else ""), file=stream)
+    print(f"  train loss {fmt(res.initial_train_loss, res.final_train_loss)}", file=stream)
+    if vbatch is not None:
+        print(f"  val loss   {fmt(res.initial_val_loss, res.final_val_loss)} "
+              f"(best {res.best_loss:.6g} at step {res.best_step})", file=stream)
+    print(f"  time: read {t_read:.1f} s, first step {times[0]:.1f} s (compilation), "
+          f"then {per_step * 1e3:.1f} ms/step", file=stream)
+    print(f"  wrote {out}", file=stream)
+    return 0

@@ -1,0 +1,389 @@
+"""Gradient-descent fitting with optax through the differentiable filter.
+
+``fit(objective, theta0, train, val, config)`` minimises ``objective(theta, batch)`` over
+minibatches of logs with Adam, a learning-rate schedule (linear warmup, then cosine or
+exponential decay) and global-norm gradient clipping. Gradients come from ``jax.grad``
+through the ``lax.scan`` filter, ``vmap``-ed over the (padded) logs of the minibatch.
+
+Determinism: the minibatch of step s depends only on (seed, s): epoch e = s // n_batches
+uses the permutation ``jax.random.permutation(fold_in(key, e), B)``. A checkpoint (npz, written
+atomically) holds theta, the optimiser state, the best theta so far, the step, the key, the
+loss curves and the early-stopping counters, so a resumed run continues exactly as the
+uninterrupted one would.
+
+Two compiled functions serve the whole run: ``value_and_grad`` on a minibatch and the
+(cheap) optimiser update; the validation loss is a third (the objective alone) when a
+validation batch is given. Without one, the monitored loss is the training minibatch loss.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import tempfile
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxest.core.types import PyTree
+from tuning.objectives import Batch, take
+
+
+class FitConfig(NamedTuple):
+    """Settings of :func:`fit`.
+
+    steps: optimiser steps in total. learning_rate: peak value. warmup_steps: linear warmup
+    from 0. decay: "cosine" (to ``end_lr_factor * learning_rate`` at ``steps``),
+    "exponential" (by ``end_lr_factor`` over the decay steps) or "constant".
+    clip_norm: global-norm gradient clipping (None: off). batch_size: logs per step (None:
+    all). seed: minibatch order. eval_every: validation period in steps. patience: stop after
+    this many validations without an improvement of ``min_delta`` (None: never).
+    checkpoint: npz path written every ``checkpoint_every`` steps and at the end.
+    stop_after: stop (as if interrupted, writing the checkpoint) once this step is reached.
+    progress: False, True/"tqdm" or "rich".
+    """
+
+    steps: int = 200
+    learning_rate: float = 0.05
+    warmup_steps: int = 10
+    decay: str = "cosine"
+    end_lr_factor: float = 0.1
+    clip_norm: float | None = 1.0
+    batch_size: int | None = None
+    seed: int = 0
+    eval_every: int = 1
+    patience: int | None = None
+    min_delta: float = 0.0
+    checkpoint: str | None = None
+    checkpoint_every: int = 10
+    stop_after: int | None = None
+    progress: bool | str = False
+
+
+class FitResult(NamedTuple):
+    """What :func:`fit` returns.
+
+    theta: the best parameters (lowest monitored loss: validation, else training minibatch).
+    final_theta, opt_state: the state after the last step (to continue by hand).
+    step: steps done. best_step, best_loss: where and what the best monitored loss was.
+    train_loss (steps,): minibatch loss before each update. val_step, val_loss (k,): the
+    validation curve. step_time (steps,) [s]: wall time of each step (the first includes
+    compilation). initial_train_loss, initial_val_loss, final_train_loss, final_val_loss: the
+    losses at theta0 and at the end (the val ones None without validation; final_* None
+    for an interrupted run). stopped_early, interrupted: bool.
+    """
+
+    theta: PyTree
+    final_theta: PyTree
+    opt_state: PyTree
+    step: int
+    best_step: int
+    best_loss: float
+    train_loss: np.ndarray
+    val_step: np.ndarray
+    val_loss: np.ndarray
+    step_time: np.ndarray
+    initial_train_loss: float
+    initial_val_loss: float | None
+    final_train_loss: float | None
+    final_val_loss: float | None
+    stopped_early: bool
+    interrupted: bool
+
+
+def schedule(config: FitConfig) -> optax.Schedule:
+    """The learning-rate schedule of ``config`` (warmup, then the configured decay)."""
+    lr, warm = config.learning_rate, int(config.warmup_steps)
+    decay_steps = max(int(config.steps) - warm, 1)
+    if config.decay == "constant":
+        main = optax.constant_schedule(lr)
+    elif config.decay == "cosine":
+        main = optax.cosine_decay_schedule(lr, decay_steps, alpha=config.end_lr_factor)
+    elif config.decay == "exponential":
+        main = optax.exponential_decay(lr, decay_steps, config.end_lr_factor)
+    else:
+        raise ValueError(f"unknown decay {config.decay!r}: cosine, exponential or constant")
+    if warm <= 0:
+        return main
+    return optax.join_schedules([optax.linear_schedule(0.0, lr, warm), main], [warm])
+
+
+def make_optimizer(config: FitConfig) -> optax.GradientTransformation:
+    """Global-norm clipping followed by Adam with :func:`schedule` (the same object for
+    equal settings, so that compiled updates are reused across :func:`fit` calls)."""
+    return _optimizer(config.steps, config.learning_rate, config.warmup_steps, config.decay,
+                      config.end_lr_factor, config.clip_norm)
+
+
+@functools.lru_cache(maxsize=64)
+def _optimizer(steps, learning_rate, warmup_steps, decay, end_lr_factor, clip_norm):
+    config = FitConfig(steps=steps, learning_rate=learning_rate, warmup_steps=warmup_steps,
+                       decay=decay, end_lr_factor=end_lr_factor, clip_norm=clip_norm)
+    parts = [] if config.clip_norm is None else [optax.clip_by_global_norm(config.clip_norm)]
+    return optax.chain(*parts, optax.adam(schedule(config)))
+
+
+def minibatch_indices(key: jax.Array, step: int, n_logs: int, batch_size: int) -> np.ndarray:
+    """(batch_size,) indices of the logs of ``step`` (deterministic in key and step)."""
+    per_epoch = max(n_logs // batch_size, 1)
+    epoch, pos = divmod(int(step), per_epoch)
+    perm = np.asarray(jax.random.permutation(jax.random.fold_in(key, epoch), n_logs))
+    return perm[pos * batch_size:(pos + 1) * batch_size]
+
+
+# --------------------------------------------------------------------------- checkpoints
+def _atomic_savez(path: str, arrays: dict) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp.npz")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_checkpoint(path: str, state: dict) -> None:
+    """Write a checkpoint: ``state`` holds ``theta``, ``opt_state``, ``best_theta`` (PyTrees),
+    ``key`` (uint32 array) and JSON-able ``meta`` (step, curves, counters)."""
+    arrays: dict[str, Any] = {}
+    for name in ("theta", "opt_state", "best_theta"):
+        for i, leaf in enumerate(jax.tree_util.tree_leaves(state[name])):
+            arrays[f"{name}/{i}"] = np.asarray(leaf)
+    arrays["key"] = np.asarray(jax.random.key_data(state["key"])
+                               if jnp.issubdtype(state["key"].dtype, jax.dtypes.prng_key)
+                               else state["key"])
+    arrays["meta"] = np.frombuffer(json.dumps(state["meta"]).encode(), np.uint8)
+    _atomic_savez(path, arrays)
+
+
+def load_checkpoint(path: str, theta_template: PyTree, opt_template: PyTree) -> dict:
+    """Read a checkpoint written by :func:`save_checkpoint`; the templates give the PyTree
+    structures (theta0 and ``optimizer.init(theta0)``)."""
+    with np.load(path) as z:
+        out = {}
+        for name, tmpl in (("theta", theta_template), ("opt_state", opt_template),
+                           ("best_theta", theta_template)):
+            leaves, treedef = jax.tree_util.tree_flatten(tmpl)
+            new = [jnp.asarray(z[f"{name}/{i}"], dtype=jnp.asarray(l).dtype)
+                   for i, l in enumerate(leaves)]
+            if f"{name}/{len(leaves)}" in z.files:
+                raise ValueError(f"{path}: checkpoint does not match this problem ({name})")
+            out[name] = jax.tree_util.tree_unflatten(treedef, new)
+        out["key"] = jnp.asarray(z["key"])
+        out["meta"] = json.loads(bytes(z["meta"]).decode())
+    return out
+
+
+# --------------------------------------------------------------------------- progress
+class _Progress:
+    def __init__(self, kind, total, initial):
+        self.bar = None
+        self.rich = None
+        if kind in (True, "tqdm"):
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, initial=initial, desc="tune", leave=False)
+        elif kind == "rich":
+            from rich.progress import Progress
+
+            self.rich = Progress(transient=True)
+            self.rich.start()
+            self.task = self.rich.add_task("tune", total=total, completed=initial)
+
+    def update(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
+            self.bar.update(1)
+        elif self.rich is not None:
+            self.rich.update(self.task, advance=1, description=f"tune {text}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        if self.rich is not None:
+            self.rich.stop()
+
+
+# --------------------------------------------------------------------------- fit
+# Module-level compiled functions with the objective / optimiser / projection as static
+# arguments: repeated fits of the same objective on data of the same shapes compile once.
+@functools.partial(jax.jit, static_argnums=(0,))
+def _value_and_grad(objective, theta, data, idx, mask):
+    loss, g = jax.value_and_grad(objective)(theta, take(data, idx))
+    g = jax.tree_util.tree_map(lambda gi, m: jnp.where(m, gi, 0.0), g, mask)
+    return loss, g, optax.tree.norm(g)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _apply(opt, project, theta, opt_state, g):
+    updates, opt_state = opt.update(g, opt_state, theta)
+    return project(optax.apply_updates(theta, updates)), opt_state
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _loss(objective, theta, data):
+    return objective(theta, data)
+
+
+def _identity(theta):
+    return theta
+
+
+def fit(
+    objective: Callable[[PyTree, Batch], jax.Array],
+    theta0: PyTree,
+    train: Batch,
+    val: Batch | None = None,
+    config: FitConfig = FitConfig(),
+    *,
+    trainable: PyTree | None = None,
+    project: Callable[[PyTree], PyTree] | None = None,
+    callback: Callable[[int, dict], bool | None] | None = None,
+    resume: str | None = None,
+) -> FitResult:
+    """Minimise ``objective(theta, batch)`` from ``theta0`` (see the module docstring).
+
+    train, val: :class:`~tuning.objectives.Batch` (val optional). trainable: bool PyTree like
+    theta0 (False entries get zero gradients, e.g. ``Parameterization.trainable()``).
+    project: applied to theta after every update (e.g. ``Parameterization.project``).
+    callback(step, info) with info = {"train_loss", "val_loss" (or None), "lr", "grad_norm",
+    "time"}; returning True stops the run. resume: a checkpoint path to continue from
+    (the same config, objective and data must be given).
+    """
+    opt = make_optimizer(config)
+    sched = schedule(config)
+    n_logs = int(train.lengths.shape[0])
+    bs = n_logs if config.batch_size is None else min(int(config.batch_size), n_logs)
+    mask = trainable if trainable is not None else jax.tree_util.tree_map(
+        lambda a: jnp.ones(jnp.shape(a), bool), theta0)
+    project = project if project is not None else _identity
+
+    def value_and_grad(theta, data, idx):
+        return _value_and_grad(objective, theta, data, idx, mask)
+
+    def apply(theta, opt_state, g):
+        return _apply(opt, project, theta, opt_state, g)
+
+    def val_loss_fn(theta, data):
+        return _loss(objective, theta, data)
+
+    key = jax.random.PRNGKey(config.seed)
+    theta, opt_state, best_theta = theta0, opt.init(theta0), theta0
+    meta = {"step": 0, "train_loss": [], "val_step": [], "val_loss": [], "step_time": [],
+            "best_loss": None, "best_step": 0, "bad_evals": 0}
+    if resume is not None:
+        ck = load_checkpoint(resume, theta0, opt_state)
+        theta, opt_state, best_theta = ck["theta"], ck["opt_state"], ck["best_theta"]
+        key, meta = ck["key"], ck["meta"]
+
+    def checkpoint_now():
+        if config.checkpoint:
+            save_checkpoint(config.checkpoint, {"theta": theta, "opt_state": opt_state,
+                                                "best_theta": best_theta, "key": key,
+                                                "meta": meta})
+
+    def monitor(loss: float, step: int, th) -> bool:
+        """Record a monitored loss; True when early stopping triggers."""
+        nonlocal best_theta
+        best = meta["best_loss"]
+        if best is None or loss < best - config.min_delta:
+            meta["best_loss"], meta["best_step"], meta["bad_evals"] = loss, step, 0
+            best_theta = th
+        else:
+            meta["bad_evals"] += 1
+            if best is not None and loss < best:
+                meta["best_loss"], meta["best_step"] = loss, step
+                best_theta = th
+        return config.patience is not None and meta["bad_evals"] >= config.patience
+
+    progress = _Progress(config.progress, config.steps, meta["step"]) if config.progress \
+        else None
+    stopped = interrupted = False
+    start = meta["step"]
+    try:
+        for s in range(start, int(config.steps)):
+            if s > start and config.checkpoint and s % config.checkpoint_every == 0:
+                checkpoint_now()
+            if config.stop_after is not None and s >= config.stop_after:
+                interrupted = True
+                break
+            t0 = time.perf_counter()
+            idx = jnp.asarray(minibatch_indices(key, s, n_logs, bs))
+            loss, g, gnorm = value_and_grad(theta, train, idx)
+            theta_before = theta
+            theta, opt_state = apply(theta, opt_state, g)
+            loss = float(loss)
+            jax.block_until_ready(theta)
+            dt = time.perf_counter() - t0
+            meta["train_loss"].append(loss)
+            meta["step_time"].append(dt)
+            vl = None
+            if val is not None and s % config.eval_every == 0:
+                vl = float(val_loss_fn(theta_before, val))
+                meta["val_step"].append(s)
+                meta["val_loss"].append(vl)
+                stop = monitor(vl, s, theta_before)
+            elif val is None:
+                stop = monitor(loss, s, theta_before)
+            else:
+                stop = False
+            meta["step"] = s + 1
+            if progress is not None:
+                progress.update(f"loss {loss:.5g}" + ("" if vl is None else f" val {vl:.5g}"))
+            if callback is not None:
+                info = {"train_loss": loss, "val_loss": vl, "lr": float(sched(s)),
+                        "grad_norm": float(gnorm), "time": dt}
+                if callback(s, info):
+                    stop = True
+            if stop:
+                stopped = True
+                break
+    finally:
+        if progress is not None:
+            progress.close()
+
+    # the end point: its training loss (same compiled function) and validation loss
+    final_train = final_val = None
+    if not interrupted:
+        idx = jnp.asarray(minibatch_indices(key, meta["step"], n_logs, bs))
+        final_train = float(value_and_grad(theta, train, idx)[0])
+        if val is not None:
+            final_val = float(val_loss_fn(theta, val))
+            if meta.get("final_recorded") != meta["step"]:
+                meta["val_step"].append(meta["step"])
+                meta["val_loss"].append(final_val)
+                monitor(final_val, meta["step"], theta)
+        elif meta.get("final_recorded") != meta["step"]:
+            monitor(final_train, meta["step"], theta)
+        meta["final_recorded"] = meta["step"]
+    checkpoint_now()
+
+    tl = np.asarray(meta["train_loss"], float)
+    return FitResult(
+        theta=best_theta,
+        final_theta=theta,
+        opt_state=opt_state,
+        step=int(meta["step"]),
+        best_step=int(meta["best_step"]),
+        best_loss=float("nan") if meta["best_loss"] is None else float(meta["best_loss"]),
+        train_loss=tl,
+        val_step=np.asarray(meta["val_step"], int),
+        val_loss=np.asarray(meta["val_loss"], float),
+        step_time=np.asarray(meta["step_time"], float),
+        initial_train_loss=float(tl[0]) if tl.size else float("nan"),
+        initial_val_loss=float(meta["val_loss"][0]) if val is not None and meta["val_loss"]
+        else None,
+        final_train_loss=final_train,
+        final_val_loss=final_val,
+        stopped_early=stopped,
+        interrupted=interrupted,
+    )
