@@ -1,0 +1,82 @@
+"""The command line end to end on the sample logs: filter, plot, evaluate, exit codes."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from jaxest import io, pipeline
+from jaxest.cli import app
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def short_logs(tmp_path_factory):
+    """Two sample logs cut to 1 s and 0.8 s (unequal lengths), rewritten as MCAP files."""
+    folder = tmp_path_factory.mktemp("logs")
+    paths = []
+    for name, T in (("walk.mcap", 500), ("curve.mcap", 400)):
+        log = io.read_log(DATA / name)
+        cut = {k: (v[:T] if isinstance(v, np.ndarray) and v.shape[:1] == log.t.shape else v)
+               for k, v in log._asdict().items()}
+        cut["truth"] = {k: v[:T] for k, v in log.truth._asdict().items()}
+        path = folder / name
+        io.write_log(str(path), cut, robot=log.robot, source="sim", scenario=log.scenario)
+        paths.append(path)
+    return paths
+
+
+def test_filter_one_log_writes_estimate_and_reports_truth_errors(short_logs, tmp_path):
+    out = tmp_path / "est.mcap"
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--theta", "0", "--smooth"])
+    assert r.exit_code == 0, r.output
+    assert "RMSE vs truth, filter" in r.output
+    topics = pipeline.read_topics(out, ["/estimate", "/smoothed", "/filter_health"])
+    est = topics["/estimate"]
+    assert est["x_V"].shape == (500, 6) and est["P_S_diag"].shape == (500, 6)
+    assert est["com_position"].shape == (500, 3)
+    log = io.read_log(short_logs[0])
+    np.testing.assert_array_equal(est["t_ns"], log.t_ns)  # the plan's exact timestamps
+    assert "/smoothed" in topics and "/filter_health" in topics
+    assert np.all(np.isfinite(est["x_S"]))
+
+
+def test_filter_batch_to_folder_and_refused_log_gives_exit_3(short_logs, tmp_path):
+    bad = tmp_path / "broken.mcap"
+    bad.write_bytes(b"this is not an MCAP file")
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["filter", *map(str, short_logs), str(bad), "-o", str(out), "--theta", "0"])
+    assert r.exit_code == 3, r.output
+    assert "broken.mcap" in r.output and "not an MCAP file" in r.output
+    for p in short_logs:  # the good logs of the batch were still filtered
+        est = pipeline.read_topics(out / p.name, ["/estimate"])["/estimate"]
+        assert est["x_V"].shape[0] == io.read_log(p).t.shape[0]
+    assert not (out / bad.name).exists()
+
+
+def test_several_logs_need_a_folder(short_logs, tmp_path):
+    r = runner.invoke(app, ["filter", *map(str, short_logs), "-o", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 2
+
+
+def test_plot_and_evaluate(short_logs, tmp_path):
+    est = tmp_path / "est.mcap"
+    assert runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(est), "--theta", "0"]).exit_code == 0
+    fig = tmp_path / "fig.png"
+    r = runner.invoke(app, ["plot", str(est), "--log", str(short_logs[0]), "-o", str(fig)])
+    assert r.exit_code == 0, r.output
+    assert fig.stat().st_size > 10_000 and "phase lag" in r.output
+    r = runner.invoke(app, ["evaluate", str(short_logs[0]), "--theta", "0"])
+    assert r.exit_code == 0, r.output
+    assert "| walk.mcap | filter |" in r.output and "| walk.mcap | IMU alone |" in r.output
+
+
+def test_help_explains_every_command():
+    r = runner.invoke(app, ["--help"])
+    for cmd in ("filter", "plot", "simulate", "evaluate", "tune", "demo"):
+        assert cmd in r.output
+    r = runner.invoke(app, ["filter", "--help"])
+    assert "--smooth" in r.output and "--preset" in r.output
