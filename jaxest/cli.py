@@ -50,17 +50,16 @@ def _main() -> None:
 
 
 def _enable_compilation_cache() -> None:
-    """Keep XLA compilations on disk between runs (JAX's persistent cache), so a second
-    `jaxest filter` on logs of the same shape skips the compile. JAXEST_CACHE_DIR overrides
-    the folder; an empty value disables the cache."""
+    """Opt-in: with JAXEST_CACHE_DIR set, keep XLA compilations on disk between runs (JAX's
+    persistent cache), so a second `jaxest filter` on logs of the same shape skips most of the
+    compile. Off by default: jax 0.10's cache writer has crashed (SIGSEGV) in a long process
+    that compiled many programs."""
     import os
 
-    import jax
-
-    default = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")),
-                           "jaxest", "xla")
-    folder = os.environ.get("JAXEST_CACHE_DIR", default)
+    folder = os.environ.get("JAXEST_CACHE_DIR", "")
     if folder:
+        import jax
+
         jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
