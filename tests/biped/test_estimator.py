@@ -121,9 +121,10 @@ def test_previous_evaluation_point_approximation_runs_close_to_exact(acc_run):
     assert np.all(np.isfinite(np.asarray(approx.filtered.mean)))
 
 
-def test_external_force_extension_estimates_a_constant_push():
-    """A constant 40 N push in +y_I on a standing robot: the augmented force state finds it
-    (the logged plan does not know it; the IMU sees the body's response)."""
+def test_external_force_state_acts_as_a_force_at_the_com():
+    """The augmented force state (F_y, F_x) enters the dynamics as a force at the COM in I
+    (40 N along +y_I accelerates the front view's horizontal offset by F/m) and follows a
+    random walk."""
     cfg = E.EstimatorConfig(meas="FULL", external_force=True)
     assert cfg.n == 14
     model = E.make_model(cfg)
