@@ -106,6 +106,12 @@ def filter_cmd(
         imu_mode=imu_mode, external_force=external_force, reset=reset,
     )
     tuned = pipeline.load_params(params) if params else None
+    fitted = (tuned or {}).get("config", {})
+    for key, value in (("model", model.value), ("meas", meas.value), ("theta", theta),
+                       ("imu_mode", imu_mode)):
+        if key in fitted and fitted[key] != value:
+            typer.echo(f"warning: {params} was fitted with {key}={fitted[key]!r}, this run uses "
+                       f"{value!r}", err=True)
     t0 = time.perf_counter()
     loaded, failed = [], 0
     for path in logs:
