@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from jaxest.core.data import make_steps
 from jaxest.core.model import StateSpaceModel
 from jaxest.core.theta import ThetaConfig, discretize
-from jaxest.core.types import Array, Gaussian, Noise, Steps
+from jaxest.core.types import Array, Gaussian, Noise
 
 
 # --------------------------------------------------------------------------- linear system

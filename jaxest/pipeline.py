@@ -20,6 +20,7 @@ import numpy as np
 
 from jaxest import io
 from jaxest.biped import estimator as E
+from jaxest.biped import imu as imu_mod
 from jaxest.biped import params as bparams
 from jaxest.core import data as core_data
 from jaxest.core import diagnostics, ekf
@@ -247,8 +248,6 @@ def _imu_dead_reckoning(steps: Steps, tv: np.ndarray, ts: np.ndarray) -> dict:
     xV = jnp.zeros((u.imu.phi.shape[0], 6)).at[:, 0].set(u.imu.phi[:, 0]).at[:, 3].set(
         u.imu.dphi[:, 0])
     xS = jnp.zeros_like(xV).at[:, 0].set(u.imu.phi[:, 1]).at[:, 3].set(u.imu.dphi[:, 1])
-    from jaxest.biped import imu as imu_mod
-
     aV, aS = imu_mod.plane_accelerations(u.imu.acc, xV, xS, u.V.r_com, u.V.dr_com, u.V.ddr_com)
     dt = np.asarray(steps.dt)
     az = 0.5 * (np.asarray(aV[:, 2]) + np.asarray(aS[:, 2]))

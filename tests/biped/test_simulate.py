@@ -9,7 +9,6 @@ coarse run of the convergence test.
 import jaxest  # noqa: F401  (float64 before anything else)
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
