@@ -21,18 +21,13 @@ import numpy as np
 from jaxest import io
 from jaxest.biped import estimator as E
 from jaxest.biped import imu as imu_mod
+from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
 from jaxest.core import data as core_data
 from jaxest.core import diagnostics, ekf
 from jaxest.core.smoother import boundary, rts_smoother
 from jaxest.core.types import Gaussian, Noise, Steps
 
-PLAN_KEYS = (
-    "com_position", "com_velocity", "com_acceleration", "right_foot_position",
-    "right_foot_velocity", "left_foot_position", "left_foot_velocity", "torso_tilt",
-    "torso_tilt_rate", "torso_tilt_acceleration", "torso_yaw", "foot_tilt_correction",
-    "foot_tilt_correction_rate", "foot_height_correction", "switch", "switch_shift", "switch_yaw",
-)
 
 
 class LogEstimate(NamedTuple):
@@ -68,7 +63,7 @@ def source_preset(log: io.Log, override: str | None = None) -> str:
 
 def steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
     """The :class:`Steps` of one log for the configured estimator."""
-    plan = {k: getattr(log, k) for k in PLAN_KEYS}
+    plan = {k: getattr(log, k) for k in PLAN_FIELDS}
     imu = {
         "orientation": log.imu_orientation,
         "angular_velocity": log.imu_angular_velocity,

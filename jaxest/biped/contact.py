@@ -63,6 +63,16 @@ def _branch(cond: Array, x: Array, safe: Array) -> Array:
 # ----------------------------------------------------------------------------------------------
 # Normal direction
 # ----------------------------------------------------------------------------------------------
+def _one_sided_quadratic(x: Array, k: Array, width: Array) -> Array:
+    """The C1 shape shared by spring and damper: 0 for x > 0, k x^2 / (2 width) on
+    (-width, 0], and the tangent line -k x - k width / 2 below (double where: no NaN grads)."""
+    quad = (x > -width) & (x <= 0.0)
+    xq = _branch(quad, x, -0.5 * width)
+    f_quad = k / (2.0 * width) * xq**2
+    f_lin = -k * x - 0.5 * k * width
+    return jnp.where(x > 0.0, jnp.zeros_like(x), jnp.where(quad, f_quad, f_lin))
+
+
 def spring_force(g_N: Array, cp: ContactParams) -> Array:
     """Spring force F_c(g_N) [N], eq. C.4 with C.14–C.16.
 
@@ -72,13 +82,7 @@ def spring_force(g_N: Array, cp: ContactParams) -> Array:
 
     Args: g_N [m] (any shape); cp contact parameters. Returns an array of g_N's shape.
     """
-    g = _f64(g_N)
-    c, gg = cp.c_cont, cp.gN_grenz
-    in2 = (g > -gg) & (g <= 0.0)
-    g2 = _branch(in2, g, -0.5 * gg)
-    f2 = c / (2.0 * gg) * g2**2  # C.15
-    f3 = -c * g - 0.5 * c * gg  # C.16
-    return jnp.where(g > 0.0, jnp.zeros_like(g), jnp.where(in2, f2, f3))  # C.14 / C.4
+    return _one_sided_quadratic(_f64(g_N), cp.c_cont, cp.gN_grenz)  # C.14-C.16 / C.4
 
 
 def damper_intermediate(dg_N: Array, cp: ContactParams) -> Array:
@@ -90,13 +94,7 @@ def damper_intermediate(dg_N: Array, cp: ContactParams) -> Array:
 
     Args: dg_N [m/s] (any shape). Returns an array of dg_N's shape.
     """
-    v = _f64(dg_N)
-    d, vg = cp.d_cont, cp.dgN_grenz
-    in2 = (v > -vg) & (v <= 0.0)
-    v2 = _branch(in2, v, -0.5 * vg)
-    f2 = d / (2.0 * vg) * v2**2  # C.18
-    f3 = -d * v - 0.5 * d * vg  # C.19
-    return jnp.where(v > 0.0, jnp.zeros_like(v), jnp.where(in2, f2, f3))  # C.17 / C.5
+    return _one_sided_quadratic(_f64(dg_N), cp.d_cont, cp.dgN_grenz)  # C.17-C.19 / C.5
 
 
 def switching_function(g_N: Array, cp: ContactParams) -> Array:
