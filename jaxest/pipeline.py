@@ -25,6 +25,7 @@ from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
 from jaxest.core import data as core_data
 from jaxest.core import diagnostics, ekf
+from jaxest.core.paths import get_path, set_path
 from jaxest.core.smoother import boundary, rts_smoother
 from jaxest.core.types import Gaussian, Noise, Steps
 
@@ -86,8 +87,20 @@ def params_from_log(
     table F.2, and, if given, a tuned parameter file's values (see :func:`load_params`)."""
     robot, _ = bparams.robot_from_metadata({k: str(v) for k, v in log.robot.items()})
     params = E.default_params(source, config, bparams.BipedParams(robot, bparams.CONTACT))
-    if tuned and "P0_diag" in tuned:
+    if not tuned:
+        return params
+    if "P0_diag" in tuned:
         params = params._replace(P0=jnp.diag(jnp.asarray(tuned["P0_diag"], jnp.float64)))
+    paths = tuned.get("model_paths", {})
+    for name, factor in tuned.get("model_multipliers", {}).items():
+        if name not in paths:
+            raise ValueError(f"parameter file scales {name!r} but gives no model_paths entry")
+        try:
+            old = get_path(params, paths[name])
+        except (AttributeError, KeyError):
+            raise ValueError(f"parameter file scales {paths[name]!r}, which the estimator's "
+                             "parameters do not have") from None
+        params = set_path(params, paths[name], old * float(factor))
     return params
 
 
@@ -103,11 +116,17 @@ def load_params(path: str | Path) -> dict:
 
 
 def noise_for(source: str, config: E.EstimatorConfig, tuned: dict | None = None) -> Noise:
-    """The preset Q and R (tables F.5/F.6), or a tuned file's diagonals."""
+    """The preset Q and R (tables F.5/F.6), or a tuned file's: its full matrices (``Q_full``,
+    ``R_full``, Cholesky parameterisations) where present, else its diagonals."""
     if tuned is None:
         return E.noise_preset(source, config)
-    Q = jnp.diag(jnp.asarray(tuned["Q_diag"], jnp.float64))
-    R = jnp.diag(jnp.asarray(tuned["R_diag"], jnp.float64))
+
+    def matrix(name):
+        if f"{name}_full" in tuned:
+            return jnp.asarray(tuned[f"{name}_full"], jnp.float64)
+        return jnp.diag(jnp.asarray(tuned[f"{name}_diag"], jnp.float64))
+
+    Q, R = matrix("Q"), matrix("R")
     if Q.shape[0] != config.n or R.shape[0] != config.m:
         raise ValueError(
             f"parameter file is for n={Q.shape[0]}, m={R.shape[0]}; the configured estimator "

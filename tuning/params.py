@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxest  # noqa: F401  (float64)
+from jaxest.core.paths import get_path, set_path  # noqa: F401  (re-exported)
 from jaxest.core.types import Array, Noise, PyTree
 
 _EPS_LOGIT = 1e-12
@@ -285,24 +286,6 @@ def covariance(
                   "lo": np.asarray(bounds.lo, float).tolist(),
                   "hi": np.asarray(bounds.hi, float).tolist(), "mode": bounds.mode}}
     return CovParam(initial_raw, matrix, encode, trainable, project, describe, layout)
-
-
-# --------------------------------------------------------------------------- PyTree paths
-def get_path(tree: PyTree, path: str) -> Any:
-    """The leaf at a dotted path of NamedTuple fields / dict keys, e.g. ``"biped.robot.m"``."""
-    for name in path.split("."):
-        tree = tree[name] if isinstance(tree, Mapping) else getattr(tree, name)
-    return tree
-
-
-def set_path(tree: PyTree, path: str, value: Any) -> PyTree:
-    """A copy of ``tree`` with the leaf at ``path`` replaced by ``value``."""
-    head, _, rest = path.partition(".")
-    child = tree[head] if isinstance(tree, Mapping) else getattr(tree, head)
-    new = value if not rest else set_path(child, rest, value)
-    if isinstance(tree, Mapping):
-        return {**tree, head: new}
-    return tree._replace(**{head: new})
 
 
 # --------------------------------------------------------------------------- the whole theta
