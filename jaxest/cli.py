@@ -10,6 +10,7 @@ Exit codes (stable, for scripts):
 
 from __future__ import annotations
 
+import threading
 import time
 from enum import Enum
 from pathlib import Path
@@ -306,12 +307,16 @@ def demo(
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     log_path, est_path, fig_path = out / "walk.mcap", out / "walk_estimate.mcap", out / "walk.png"
+    config = E.EstimatorConfig()
+    # compile the filter on the second core while the simulator compiles and runs
+    warm = threading.Thread(target=pipeline.compile_estimator, args=(config,), daemon=True)
+    warm.start()
     sim = sim_mod.simulate_scenario("walk", seed, duration)
     synthetic.write_simulated(log_path, sim, "walk", seed)
     typer.echo(f"simulated {duration:g} s of walking -> {log_path} ({time.perf_counter() - t0:.1f} s)")
     log = io.read_log(log_path)
-    config = E.EstimatorConfig()
     steps = pipeline.steps_from_log(log, config)
+    warm.join()
     est = pipeline.estimate_steps([steps], [pipeline.params_from_log(log, "SIM", config)],
                                   pipeline.noise_for("SIM", config), config, smooth=False)[0]
     pipeline.write_outputs(est_path, log, est)

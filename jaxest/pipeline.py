@@ -153,6 +153,46 @@ _batch_smooth = jax.jit(jax.vmap(lambda r, b: rts_smoother(r, b).smoothed))
 _batch_boundary = jax.jit(jax.vmap(boundary))
 
 
+def _stack_batch(steps_list, params_list, length: int):
+    """Padded batch of Steps (B, length), stacked params and the priors (B, ...)."""
+    batch, _ = core_data.stack_steps(list(steps_list), length=length)
+    params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params_list)
+    return batch, params, jax.vmap(E.initial_belief)(params, batch)
+
+
+_PLAN_WIDTHS = {"torso_yaw": (), "switch_yaw": (), "switch": (), "torso_tilt": (2,),
+                "torso_tilt_rate": (2,), "torso_tilt_acceleration": (2,),
+                "foot_height_correction": (2,), "switch_shift": (2,),
+                "foot_tilt_correction": (4,), "foot_tilt_correction_rate": (4,)}
+
+
+def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 2048,
+                      source: str = "SIM") -> None:
+    """Compile what :func:`estimate_steps` runs for a batch of ``n_logs`` logs (filtering
+    only), without running it: e.g. in a thread while the logs are still being simulated or
+    read, so that compilation and that work overlap. The compiled programs land in JAX's
+    cache, which the later :func:`estimate_steps` call with the same batch size hits."""
+    T = 2  # any length: estimate_steps pads every log to whole chunks
+    plan = {k: np.zeros((T,) + _PLAN_WIDTHS.get(k, (3,)), bool if k == "switch" else float)
+            for k in (*PLAN_FIELDS, "switch", "switch_shift", "switch_yaw")}
+    imu = {"orientation": np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)),
+           "angular_velocity": np.zeros((T, 3)), "linear_acceleration": np.zeros((T, 3))}
+    ft = {"force": np.zeros((T, 3)), "torque": np.zeros((T, 3))}
+    kms = config.model == "KMS"
+    steps = E.prepare_steps(plan, imu, np.ones(T, bool), np.arange(T) * 0.002,
+                            np.full(T, 0.002), config, ft_right=ft if kms else None,
+                            ft_left=ft if kms else None,
+                            ft_mask=np.ones(T, bool) if kms else None)
+    params = E.default_params(source, config, bparams.BipedParams(
+        bparams.robot_from_metadata({})[0], bparams.CONTACT))
+    batch, params_b, belief = _stack_batch([steps] * n_logs, [params] * n_logs, chunk)
+    noise = noise_for(source, config)
+    args = (E.make_model(config), params_b, noise, belief, batch)
+    _batch_filter.lower(*args).compile()
+    result = jax.eval_shape(_batch_filter, *args)
+    _batch_lean.lower(result, batch, params_b.gamma).compile()
+
+
 def estimate_steps(
     steps_list: Sequence[Steps],
     params_list: Sequence[E.EstimatorParams],
@@ -173,9 +213,7 @@ def estimate_steps(
     B = len(steps_list)
     lengths = [int(s.z.shape[0]) for s in steps_list]
     n_chunks = max(1, -(-max(lengths) // chunk))
-    batch, _ = core_data.stack_steps(steps_list, length=n_chunks * chunk)
-    params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params_list)
-    belief = jax.vmap(E.initial_belief)(params, batch)
+    batch, params, belief = _stack_batch(steps_list, params_list, n_chunks * chunk)
     outs, fulls = [], []
     for c in range(n_chunks):
         seg = jax.tree_util.tree_map(lambda a: a[:, c * chunk:(c + 1) * chunk], batch)

@@ -1,5 +1,6 @@
 """The command line end to end on the sample logs: filter, plot, evaluate, exit codes."""
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -80,3 +81,33 @@ def test_help_explains_every_command():
         assert cmd in r.output
     r = runner.invoke(app, ["filter", "--help"])
     assert "--smooth" in r.output and "--preset" in r.output
+
+
+def test_compiling_ahead_is_what_the_filter_then_runs(short_logs):
+    """``compile_estimator`` (the demo runs it in a thread while it simulates) compiles
+    exactly the programs ``estimate_steps`` needs: running the filter afterwards compiles
+    nothing new."""
+    from jaxest.biped import estimator as E
+    from jaxest.core.theta import ThetaConfig
+
+    import jax
+
+    config = E.EstimatorConfig(theta=ThetaConfig(theta=0.0))  # explicit Euler: compiles fast
+    pipeline.compile_estimator(config)
+    log = io.read_log(short_logs[0])
+    steps = pipeline.steps_from_log(log, config)
+    params = pipeline.params_from_log(log, "SIM", config)
+    compiled = []
+    handler = logging.Handler()
+    handler.emit = lambda record: compiled.append(record.getMessage())
+    logger = logging.getLogger("jax")
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            est = pipeline.estimate_steps([steps], [params], pipeline.noise_for("SIM", config),
+                                          config)[0]
+    finally:
+        logger.removeHandler(handler)
+    assert np.all(np.isfinite(est.mean))
+    big = [m for m in compiled if "XLA compilation" in m and ("filter" in m or "_lean" in m)]
+    assert not big, big

@@ -28,8 +28,9 @@ TRUTH_SCALES = np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05] * 2)
 the weights are 1/scale^2."""
 
 
-def _read(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
-          need_truth: bool):
+def read_logs(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
+              need_truth: bool):
+    """Read logs (LOG_FORMAT.md) for ``config``: (logs, preset names, Steps, params) per log."""
     logs = [io.read_log(p, require_ft=config.model == "KMS", require_truth=need_truth)
             for p in paths]
     src = [pipeline.source_preset(lg, source) for lg in logs]
@@ -38,7 +39,9 @@ def _read(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
     return logs, src, steps, params
 
 
-def _batch(logs, steps, params, remat_chunk: int | None, need_truth: bool) -> O.Batch:
+def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool) -> O.Batch:
+    """The padded :class:`~tuning.objectives.Batch` of read logs (T a multiple of
+    ``remat_chunk``), with their truth when ``need_truth``."""
     T = max(int(s.z.shape[0]) for s in steps)
     if remat_chunk:
         T = -(-T // remat_chunk) * remat_chunk
@@ -109,12 +112,12 @@ def tune_command(
                                    external_force=external_force, **cfg_kw)
         need_truth = objective == "truth"
         t0 = time.perf_counter()
-        tr_logs, src, tr_steps, tr_params = _read(logs, config, source, need_truth)
-        train = _batch(tr_logs, tr_steps, tr_params, remat_chunk, need_truth)
+        tr_logs, src, tr_steps, tr_params = read_logs(logs, config, source, need_truth)
+        train = log_batch(tr_logs, tr_steps, tr_params, remat_chunk, need_truth)
         vbatch = None
         if val:
-            v_logs, _, v_steps, v_params = _read(val, config, source, need_truth)
-            vbatch = _batch(v_logs, v_steps, v_params, remat_chunk, need_truth)
+            v_logs, _, v_steps, v_params = read_logs(val, config, source, need_truth)
+            vbatch = log_batch(v_logs, v_steps, v_params, remat_chunk, need_truth)
         t_read = time.perf_counter() - t0
     except (OSError, ValueError) as exc:  # LogFormatError is a ValueError
         print(f"error: {exc}", file=err)
