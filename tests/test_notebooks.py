@@ -1,0 +1,78 @@
+"""The research notebooks of notebooks/ run: each is executed from top to bottom in a fresh
+kernel of this very Python (nbclient + ipykernel), and any cell that raises fails the test.
+
+The kernel starts in notebooks/, as under Jupyter, and the notebooks write their files to
+the folder named by JAXEST_NOTEBOOK_OUT (a temporary folder here). The committed notebooks
+must carry no outputs and be exactly what notebooks/make_notebooks.py writes.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import pytest
+from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
+from jupyter_client.manager import AsyncKernelManager
+from nbclient import NotebookClient
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLDER = ROOT / "notebooks"
+NAMES = ("01_quickstart.ipynb", "02_tuning.ipynb", "03_thesis_chapter4.ipynb")
+CELL_TIMEOUT = 600  # s per cell: generous, a hung kernel still ends the test
+
+
+def _generator():
+    spec = importlib.util.spec_from_file_location("make_notebooks", FOLDER / "make_notebooks.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+class _ThisPython(KernelSpecManager):
+    """Every kernel name starts ipykernel in the interpreter running the tests, so that the
+    notebooks see the same installed packages whatever kernelspecs the machine has."""
+
+    def get_kernel_spec(self, kernel_name: str) -> KernelSpec:
+        return KernelSpec(
+            argv=[sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+            display_name=f"Python ({sys.executable})", language="python",
+        )
+
+
+def test_the_committed_notebooks_are_the_generators_output_without_outputs():
+    gen = _generator()
+    assert tuple(gen.NOTEBOOKS) == NAMES
+    for name in NAMES:
+        text = (FOLDER / name).read_text(encoding="utf-8")
+        assert text == gen.render(name), f"{name} differs from make_notebooks.py: rerun it"
+        nb = nbformat.reads(text, as_version=4)
+        nbformat.validate(nb)
+        code = [c for c in nb.cells if c.cell_type == "code"]
+        assert code and all(not c.outputs and c.execution_count is None for c in code), name
+
+
+@pytest.mark.parametrize("name", NAMES, ids=lambda n: n.split(".")[0])
+def test_notebook_executes_without_errors(name, tmp_path, monkeypatch):
+    nb = nbformat.read(FOLDER / name, as_version=4)
+    # a last cell that reports the kernel's interpreter
+    nb.cells.append(nbformat.v4.new_code_cell("import sys; print(sys.executable)"))
+    monkeypatch.setenv("JAXEST_NOTEBOOK_OUT", str(tmp_path))
+    km = AsyncKernelManager(kernel_name="python3", kernel_spec_manager=_ThisPython())
+    client = NotebookClient(nb, km=km, timeout=CELL_TIMEOUT, allow_errors=False,
+                            resources={"metadata": {"path": str(FOLDER)}})
+    t0 = time.perf_counter()
+    client.execute()  # raises CellExecutionError, naming the cell, on the first failure
+    seconds = time.perf_counter() - t0
+    print(f"{name}: executed in {seconds:.1f} s")
+
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    assert nb.cells[-1].outputs[0]["text"].strip() == sys.executable
+    figures = [o for o in outputs if o.output_type == "display_data" and "image/png" in o.data]
+    assert figures, f"{name} drew no inline figure"
+    tables = [o for o in outputs if "text/markdown" in o.get("data", {})]
+    assert tables, f"{name} printed no table"
