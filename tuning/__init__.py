@@ -22,6 +22,7 @@ from tuning.objectives import (
     nees_objective,
     nll_objective,
     rate_objective,
+    relative_rmse_objective,
     rmse_objective,
     scan_filter,
     truth_objective,
@@ -45,6 +46,6 @@ __all__ = [
     "Parameterization", "Problem", "Theta", "biped_parameterization", "covariance",
     "diagonal_from_noise", "fit", "make_batch", "make_optimizer", "minibatch_indices",
     "negative_log_likelihood", "nees_objective", "nll_objective", "parameterization",
-    "rate_objective", "read_params", "rmse_objective", "save_params", "scan_filter",
+    "rate_objective", "read_params", "relative_rmse_objective", "rmse_objective", "save_params", "scan_filter",
     "schedule", "truth_objective", "valid_mask",
 ]

@@ -10,6 +10,7 @@ import sys
 import time
 from typing import Sequence
 
+import jax
 import numpy as np
 
 import jaxest  # noqa: F401  (float64)
@@ -23,9 +24,24 @@ from tuning.params import biped_parameterization
 
 OBJECTIVES = ("nll", "truth", "rate")
 
-TRUTH_SCALES = np.array([0.01, 0.01, 0.01, 0.05, 0.05, 0.05] * 2)
-"""Error scales of the truth objective per base state [rad, m, m, rad/s, m/s, m/s], both planes:
-the weights are 1/scale^2."""
+SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "v_V": 5,
+                                 "phi_S": 6, "z_S": 7, "dphi_S": 9, "v_S": 11}
+"""The states the truth objective scores (index in (x_V, x_S)): inclination, height, rate
+and horizontal velocity per plane (v = dy_V, dx_S). The horizontal positions are left out:
+nothing measures them under z_acc, and they drift under any Q."""
+
+NEES_WEIGHT = 0.01
+"""Weight of the NEES calibration term of the truth objective (keeps P honest without
+trading accuracy for it)."""
+
+
+def state_rmse(problem: O.Problem, theta, batch: O.Batch, states) -> dict[int, float]:
+    """RMSE versus truth of the filter under ``theta`` on ``batch``, all logs pooled:
+    ``{state index: RMSE}`` for ``states``."""
+    sq, _, ok = jax.jit(lambda th, b: O._truth_terms(problem, th, b, None, None))(theta, batch)
+    mse = np.sum(np.where(np.asarray(ok)[..., None], np.asarray(sq), 0.0), axis=(0, 1))
+    mse = mse / max(int(np.sum(ok)), 1)
+    return {int(i): float(np.sqrt(mse[i])) for i in states}
 
 
 def read_logs(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
@@ -138,9 +154,10 @@ def tune_command(
     if objective == "nll":
         obj = O.nll_objective(problem, remat_chunk=remat_chunk)
     elif objective == "truth":
-        n_tr = train.truth.shape[-1]
-        obj = O.truth_objective(problem, 1.0 / TRUTH_SCALES[:n_tr] ** 2,
-                                remat_chunk=remat_chunk)
+        # relative to the presets' own errors on the training logs: unit-free, 1 at the start
+        reference = state_rmse(problem, param.init(), train, SCORED_STATES.values())
+        obj = O.relative_rmse_objective(problem, reference, nees_weight=NEES_WEIGHT,
+                                        remat_chunk=remat_chunk)
     else:
         obj = O.rate_objective(problem, remat_chunk=remat_chunk)
 

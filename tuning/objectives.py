@@ -19,7 +19,7 @@ covariances of all steps are never kept.
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, Mapping, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -331,6 +331,35 @@ def truth_objective(
         sq, q, ok = _truth_terms(problem, theta, batch, states, remat_chunk)
         dof = sq.shape[-1] if states is None else len(states)
         return weighted_rmse(sq, ok, weights) + nees_weight * nees_calibration(q, ok, dof)
+
+    return objective
+
+
+def relative_rmse_objective(
+    problem: Problem,
+    reference: Mapping[int, float],
+    *,
+    nees_weight: float = 0.0,
+    remat_chunk: int | None = None,
+) -> Objective:
+    """Mean over the states ``i`` of ``reference`` of ``RMSE_i / reference[i]`` (plus
+    ``nees_weight`` times the NEES calibration of their marginal).
+
+    reference: ``{state index: RMSE of a reference filter}`` in the state's units, e.g. the
+    hand-tuned presets' errors: the objective is 1 for a filter as good as the reference
+    in every state, and each state counts alike whatever its units.
+    """
+    idx = sorted(reference)
+    ref = jnp.asarray([reference[i] for i in idx], jnp.float64)
+
+    def objective(theta: Theta, batch: Batch) -> Array:
+        sq, q, ok = _truth_terms(problem, theta, batch, idx, remat_chunk)
+        cnt = jnp.maximum(jnp.sum(ok), 1)
+        mse = jnp.sum(jnp.where(ok[..., None], sq[..., jnp.asarray(idx)], 0.0), axis=(0, 1)) / cnt
+        loss = jnp.mean(jnp.sqrt(mse) / ref)
+        if nees_weight:
+            loss = loss + nees_weight * nees_calibration(q, ok, len(idx))
+        return loss
 
     return objective
 

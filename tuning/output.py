@@ -130,6 +130,10 @@ def save_params(
             "stopped_early": bool(result.stopped_early),
             "seconds_per_step": float(np.median(times[1:])) if times.size > 1 else (
                 float(times[0]) if times.size else None),
+            "first_step_seconds": float(times[0]) if times.size else None,
+            "train_loss_curve": np.asarray(result.train_loss, float).tolist(),
+            "val_loss_curve": {"step": np.asarray(result.val_step).tolist(),
+                               "loss": np.asarray(result.val_loss, float).tolist()},
         })
     fo.update(dict(extra or {}))
     data = params_dict(param, theta, config=config, fitted_on=fo)

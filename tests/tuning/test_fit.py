@@ -11,7 +11,8 @@ from jaxest import examples as ex
 from jaxest.core import Noise, ekf
 from tuning import (Bounds, FitConfig, Problem, covariance, fit, make_batch,
                     minibatch_indices, nees_objective, nll_objective, parameterization,
-                    rate_objective, rmse_objective, truth_objective)
+                    rate_objective, relative_rmse_objective, rmse_objective,
+                    truth_objective, valid_mask)
 from tuning.objectives import phase_lag, rate_penalty, zero_phase_lowpass
 
 Q_TRUE = jnp.diag(jnp.array([0.05, 0.02]))
@@ -144,6 +145,24 @@ def test_truth_objectives_prefer_the_true_noise(system, data):
     nees = jax.jit(nees_objective(prob))
     assert rmse(th, data) < rmse(wrong, data)
     assert nees(th, data) < 0.01 < nees(wrong, data)
+
+
+def test_relative_rmse_is_one_at_the_reference_and_lower_for_the_true_noise(system, data):
+    """The truth objective of ``jaxest tune``: mean RMSE ratio to a reference filter's."""
+    param = parameterization(Noise(Q_TRUE, R_TRUE))
+    prob = Problem(ex.LINEAR_MODEL, param)
+    th = param.init()
+    wrong = th._replace(Q=(th.Q[0] + jnp.log(20.0),), R=(th.R[0] - jnp.log(20.0),))
+    sq = jax.jit(lambda t: (jnp.asarray(data.truth) - jax.vmap(
+        lambda i, s: ekf.filter(ex.LINEAR_MODEL, system[0], param.noise(t), i, s)
+        .filtered.mean)(data.init, data.steps)) ** 2)(wrong)
+    ok = np.asarray(valid_mask(data.lengths, sq.shape[1]))
+    ref = {i: float(np.sqrt(np.mean(np.asarray(sq)[..., i][ok]))) for i in (0, 1)}
+    rel = jax.jit(relative_rmse_objective(prob, ref))
+    np.testing.assert_allclose(rel(wrong, data), 1.0, rtol=1e-10)
+    assert rel(th, data) < 0.95
+    only0 = jax.jit(relative_rmse_objective(prob, {0: ref[0]}, nees_weight=0.5))
+    assert only0(wrong, data) > 1.0  # plus the (wrong filter's) NEES calibration term
 
 
 def test_rate_penalty_prefers_smooth_and_unlagged_estimates():
