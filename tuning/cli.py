@@ -30,6 +30,13 @@ SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "v_V": 5,
 and horizontal velocity per plane (v = dy_V, dx_S). The horizontal positions are left out:
 nothing measures them under z_acc, and they drift under any Q."""
 
+SENSOR_COMPONENTS: dict[str, tuple[int, ...]] = {"FULL": (0, 3, 6, 9)}
+"""Components of z the likelihood scores, per measurement model: under z_full the IMU's
+inclinations and rates. z_full's heights, positions and their rates are integrated from the
+filter's own last estimate (eq. 3.34-3.36), so their innovations measure the model against
+itself; their likelihood only grows as their R shrinks. Their R keeps its preset value.
+z_acc's components are all sensor data."""
+
 NEES_WEIGHT = 0.01
 """Weight of the NEES calibration term of the truth objective (keeps P honest without
 trading accuracy for it)."""
@@ -143,16 +150,21 @@ def tune_command(
               file=err)
 
     noise0 = E.noise_preset(src[0], config)
+    components = SENSOR_COMPONENTS.get(config.meas) if objective == "nll" else None
+    frozen_r = None
+    if components is not None:
+        frozen_r = np.ones(config.m, bool)
+        frozen_r[list(components)] = False
     try:
         param = biped_parameterization(config, noise0, tr_params[0], kind=kind,
                                        share_planes=share_planes, fit_P0=fit_p0,
-                                       model_params=tuple(model_params))
+                                       model_params=tuple(model_params), frozen_r=frozen_r)
     except ValueError as exc:
         print(f"error: {exc}", file=err)
         return 2
     problem = O.Problem(E.make_model(config), param, E.initial_belief)
     if objective == "nll":
-        obj = O.nll_objective(problem, remat_chunk=remat_chunk)
+        obj = O.nll_objective(problem, components=components, remat_chunk=remat_chunk)
     elif objective == "truth":
         # relative to the presets' own errors on the training logs: unit-free, 1 at the start
         reference = state_rmse(problem, param.init(), train, SCORED_STATES.values())

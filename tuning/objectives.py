@@ -212,16 +212,44 @@ def _ll_per_step(posterior: Gaussian, out: StepOutput, _) -> tuple[Array, Array]
     return out.log_likelihood, out.num_observed
 
 
-def nll_objective(problem: Problem, *, remat_chunk: int | None = None) -> Objective:
+def _ll_components(components: Sequence[int]):
+    c = jnp.asarray(components)
+
+    def per_step(posterior: Gaussian, out: StepOutput, mask_row: Array):
+        obs = mask_row[c]
+        e = jnp.where(obs, out.innovation[c], 0.0)
+        S = out.innovation_cov[c][:, c]
+        keep = obs[:, None] & obs[None, :]
+        S = jnp.where(keep, S, jnp.eye(c.shape[0]))
+        L = jnp.linalg.cholesky(S)
+        w = jax.scipy.linalg.solve_triangular(L, e, lower=True)
+        n = jnp.sum(obs)
+        ll = -0.5 * (jnp.dot(w, w) + n * math.log(2 * math.pi)) - jnp.sum(
+            jnp.log(jnp.diagonal(L)))
+        return ll, n
+
+    return per_step
+
+
+def nll_objective(problem: Problem, *, components: Sequence[int] | None = None,
+                  remat_chunk: int | None = None) -> Objective:
     """Innovation negative log-likelihood per observed measurement component.
 
     ``-sum_{b,k valid} log N(e_k; 0, S_k) / sum_{b,k valid} num_observed_k`` [nats per
     component]. Needs no truth, so it works on real logs. Steps beyond a log's length are
     excluded by the validity mask (they are masked predictions anyway, adding exactly 0).
+
+    components: score only these measurement components (the marginal of the innovation,
+    ``log N(e_k[c]; 0, S_k[c, c])``), e.g. the real sensors of a measurement vector that
+    also holds pseudo-measurements computed from the filter's own last estimate (the
+    biped's z_full): their innovations are not independent of the state, and their
+    likelihood grows without bound as their R shrinks. None: all components.
     """
+    per_step = _ll_per_step if components is None else _ll_components(components)
 
     def objective(theta: Theta, batch: Batch) -> Array:
-        ll, nobs = _batch_scan(problem, theta, batch, _ll_per_step, None, remat_chunk)
+        extra = None if components is None else batch.steps.mask
+        ll, nobs = _batch_scan(problem, theta, batch, per_step, extra, remat_chunk)
         valid = valid_mask(batch.lengths, ll.shape[1])
         return -jnp.sum(jnp.where(valid, ll, 0.0)) / jnp.maximum(
             jnp.sum(jnp.where(valid, nobs, 0)), 1)

@@ -165,6 +165,24 @@ def test_relative_rmse_is_one_at_the_reference_and_lower_for_the_true_noise(syst
     assert only0(wrong, data) > 1.0  # plus the (wrong filter's) NEES calibration term
 
 
+def test_nll_of_selected_components_is_the_innovations_marginal(system, data):
+    param = parameterization(Noise(Q_TRUE * 2, R_TRUE))
+    prob = Problem(ex.LINEAR_MODEL, param)
+    th = param.init()
+    every = jax.jit(lambda t: (nll_objective(prob)(t, data),
+                               nll_objective(prob, components=(0, 1))(t, data),
+                               nll_objective(prob, components=(1,))(t, data)))
+    full, both, one = every(th)
+    np.testing.assert_allclose(both, full, rtol=1e-12)
+    r = jax.jit(ekf.batch_filter)(ex.LINEAR_MODEL, system[0], param.noise(th), data.init,
+                                   data.steps)
+    ok = np.asarray(valid_mask(data.lengths, r.log_likelihood.shape[1])
+                    & data.steps.mask[..., 1])
+    e, S = np.asarray(r.innovation[..., 1])[ok], np.asarray(r.innovation_cov[..., 1, 1])[ok]
+    manual = np.mean(0.5 * (e**2 / S + np.log(2 * np.pi * S)))
+    np.testing.assert_allclose(one, manual, rtol=1e-10)
+
+
 def test_rate_penalty_prefers_smooth_and_unlagged_estimates():
     T = 400
     t = jnp.arange(T) * 0.002

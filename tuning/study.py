@@ -1,0 +1,192 @@
+"""Tuned versus hand-tuned: fit Q and R on simulated logs, judge them on other logs.
+
+    python -m tuning.study [--out study] [--steps 60] [--objectives truth,nll] [--quick]
+
+1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
+   (other seeds, and scenarios the training set does not have: a harder push, the board,
+   wrong mass, wrong contact); logs are cached as MCAP files under ``OUT/logs``.
+2. Fits the estimator's diagonal Q and R per plane from the thesis's SIM presets (tables
+   F.5/F.6) by Adam through the filter, twice:
+   * ``nll``: the innovation likelihood alone (no truth: what a user does on real logs);
+   * ``truth``: the mean over phi, dphi, z and the horizontal velocity of each plane of the
+     RMSE against ``/truth`` divided by the presets' RMSE on the training set (the score
+     below, on the training logs), plus a small NEES calibration term.
+3. Filters the test set with the presets and with each fitted file (KON, z_full, implicit
+   Euler with Newton: the estimator's defaults) and prints the RMSE ratios to the presets.
+
+The score is the issue's: for phi, dphi, z and the horizontal velocity, the RMSE over the
+test set (all logs pooled) averaged over the two planes and divided by the presets'; then
+the mean of the four ratios. Below 0.7 means at least 30 % better. Everything it prints is
+written to ``OUT/study.json``, the fitted files to ``OUT/tuned_*.json``, the loss curves to
+``OUT/loss.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+import jaxest  # noqa: F401  (float64)
+from jaxest import io, pipeline, synthetic
+from jaxest.biped import estimator as E
+from tuning import output
+from tuning.cli import tune_command
+
+TRAIN: tuple[tuple[str, int], ...] = (
+    ("walk", 101), ("step_in_place", 103), ("curve", 104), ("push_x_50", 105),
+    ("push_y_75", 106), ("mass_0.9", 109), ("inertia_0.75", 110), ("contact_1.2", 111),
+)
+"""(scenario, seed) of the training logs: the gaits and pushes, and three parameter errors
+(the other sign of those in the test set), so that the fitted Q also covers model error."""
+
+TEST: tuple[tuple[str, int], ...] = (
+    ("walk", 201), ("curve", 202), ("step_in_place", 203), ("push_x_100", 204),
+    ("board", 205), ("mass_1.1", 206), ("contact_0.8", 207), ("inertia_2", 208),
+)
+"""(scenario, seed) of the test logs: other seeds, and four scenarios not trained on."""
+
+QUANTITIES: dict[str, tuple[str, str]] = {
+    "phi": ("phi_V", "phi_S"), "dphi": ("dphi_V", "dphi_S"),
+    "z": ("z_V", "z_S"), "v": ("v_V", "v_S"),
+}
+"""The scored quantities and their per-plane entries in :func:`jaxest.pipeline.truth_errors`."""
+
+def simulate_set(folder: Path, specs: Sequence[tuple[str, int]], duration: float) -> list[str]:
+    """Simulate each (scenario, seed) for ``duration`` [s] into ``folder`` (kept if present)."""
+    from jaxest.biped import simulate
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, seed in specs:
+        path = folder / f"{name}_{seed}_{duration:g}s.mcap"
+        if not path.exists():
+            synthetic.write_simulated(path, simulate.simulate_scenario(name, seed, duration),
+                                      name, seed)
+        paths.append(str(path))
+    return paths
+
+
+def filter_errors(paths: Sequence[str], config: E.EstimatorConfig,
+                tuned: dict | None = None) -> dict[str, dict[str, float]]:
+    """RMSE versus truth per log (``{path: {entry: rmse}}``) of the filter with the SIM presets
+    (``tuned=None``) or a tuned file's parameters, all logs filtered as one batch."""
+    logs = [io.read_log(p, require_truth=True) for p in paths]
+    steps = [pipeline.steps_from_log(lg, config) for lg in logs]
+    params = [pipeline.params_from_log(lg, "SIM", config, tuned) for lg in logs]
+    ests = pipeline.estimate_steps(steps, params, pipeline.noise_for("SIM", config, tuned),
+                                   config)
+    return {p: pipeline.truth_errors(e, s, lg).filter
+            for p, e, s, lg in zip(paths, ests, steps, logs)}
+
+
+def pooled(errors: dict[str, dict[str, float]]) -> dict[str, float]:
+    """RMSE over all logs together (the logs have equal lengths: the root mean square)."""
+    entries = next(iter(errors.values())).keys()
+    return {k: float(np.sqrt(np.mean([e[k] ** 2 for e in errors.values()]))) for k in entries}
+
+
+def ratios(errors: dict[str, float], reference: dict[str, float]) -> dict[str, float]:
+    """Per quantity: the mean over the two planes of RMSE / the reference's; and ``score``,
+    the mean of the four."""
+    out = {q: float(np.mean([errors[k] / reference[k] for k in ks]))
+           for q, ks in QUANTITIES.items()}
+    out["score"] = float(np.mean(list(out.values())))
+    return out
+
+
+def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
+            batch_size: int | None = None, model_params: Sequence[str] = (),
+            remat_chunk: int | None = 250) -> dict:
+    """``jaxest tune`` on ``train`` with ``objective``: diagonal Q and R per plane from the
+    SIM presets (and multipliers of ``model_params``); returns the written file's
+    ``fitted_on`` record (losses, timing)."""
+    rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
+                      batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
+                      model_params=tuple(model_params))
+    if rc != 0:
+        raise SystemExit(f"jaxest tune failed with exit code {rc}")
+    return output.read_params(out)["fitted_on"]
+
+
+def plot_losses(fits: dict[str, dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(fits), figsize=(5 * len(fits), 3.5), squeeze=False)
+    for ax, (name, f) in zip(axes[0], fits.items()):
+        ax.plot(f["train_loss_curve"])
+        ax.set_title(f"objective {name}")
+        ax.set_xlabel("optimiser step")
+        ax.set_ylabel("training loss")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("study"))
+    ap.add_argument("--steps", type=int, default=60, help="optimiser steps per objective")
+    ap.add_argument("--lr", type=float, default=0.25, help="Adam peak learning rate (log scale)")
+    ap.add_argument("--batch-size", type=int, default=4, help="training logs per step")
+    ap.add_argument("--train-duration", type=float, default=2.0, help="[s] per training log")
+    ap.add_argument("--test-duration", type=float, default=4.0, help="[s] per test log")
+    ap.add_argument("--objectives", default="truth,nll")
+    ap.add_argument("--model-params", default="c_cont,d_cont",
+                    help="model parameters fitted as multipliers too ('' for Q and R only)")
+    ap.add_argument("--quick", action="store_true",
+                    help="4 training logs of 1.5 s, 10 steps: a smoke run")
+    a = ap.parse_args(argv)
+    train_specs, test_specs = TRAIN, TEST
+    if a.quick:
+        train_specs, a.train_duration, a.steps = TRAIN[:4], 1.5, 10
+    config = E.EstimatorConfig()
+    t0 = time.perf_counter()
+    train = simulate_set(a.out / "logs", train_specs, a.train_duration)
+    test = simulate_set(a.out / "logs", test_specs, a.test_duration)
+    t_sim = time.perf_counter() - t0
+    print(f"{len(train)} training and {len(test)} test logs ({t_sim:.0f} s)")
+
+    results = {"presets": filter_errors(test, config)}
+    fits = {}
+    for name in a.objectives.split(","):
+        path = a.out / f"tuned_{name}.json"
+        fits[name] = fit_one(name, train, a.steps, a.lr, path, a.batch_size,
+                             [m for m in a.model_params.split(",") if m])
+        results[name] = filter_errors(test, config, pipeline.load_params(path))
+
+    base = pooled(results["presets"])
+    table = {k: ratios(pooled(v), base) for k, v in results.items()}
+    per_log = {k: {Path(p).stem: ratios(e, results["presets"][p])["score"]
+                   for p, e in v.items()} for k, v in results.items() if k != "presets"}
+    print("\nTest set, RMSE / the SIM presets' (phi, dphi, z, v averaged over the planes):")
+    print(f"  {'':<10}" + "".join(f"{q:>9}" for q in (*QUANTITIES, "score")))
+    for k, r in table.items():
+        print(f"  {k:<10}" + "".join(f"{r[q]:>9.3f}" for q in (*QUANTITIES, "score")))
+    print("\nScore per test log:")
+    for k, scores in per_log.items():
+        print(f"  {k:<6} " + "  ".join(f"{n.rsplit('_', 2)[0]} {s:.2f}" for n, s in scores.items()))
+    for k, f in fits.items():
+        print(f"  fit {k}: {len(train)} logs, minibatches of {a.batch_size}, first step "
+              f"{f['first_step_seconds']:.1f} s (compilation), then "
+              f"{f['seconds_per_step']:.2f} s/step")
+    summary = {"train": train, "test": test, "steps": a.steps, "lr": a.lr,
+               "batch_size": a.batch_size, "model_params": a.model_params,
+               "presets_rmse": base, "ratios": table, "per_log_score": per_log,
+               "rmse": {k: pooled(v) for k, v in results.items()},
+               "fits": fits, "simulation_seconds": t_sim}
+    output.write_json_atomic(a.out / "study.json", summary)
+    plot_losses(fits, a.out / "loss.png")
+    print(f"wrote {a.out / 'study.json'} and {a.out / 'loss.png'}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
