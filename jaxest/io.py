@@ -20,7 +20,8 @@ Contract summary (LOG_FORMAT.md is the authority):
 Alignment: a sensor message belongs to the last ``/plan`` step at or before its ``log_time``
 (``np.searchsorted(t_plan, t_sensor, side="right") - 1``). Messages before the first step are
 dropped (counted in :attr:`Log.dropped`). Non-finite samples are skipped (counted in
-:attr:`Log.skipped`) before alignment; of several finite samples in one step the latest is used
+:attr:`Log.skipped`) before alignment, and so are finite samples beyond the plausibility limits
+:data:`SENSOR_LIMITS` (counted in :attr:`Log.implausible`); of several finite samples in one step the latest is used
 and the others are counted in :attr:`Log.merged`. A step without a usable sample holds NaN and
 its mask is False.
 
@@ -161,6 +162,27 @@ _SPECS: dict[str, _Spec] = {
 }
 _SENSOR_TOPICS = ("/imu", "/ft/right", "/ft/left", "/truth")
 
+#: Plausibility limits of sensor samples, SI units, per topic and field. For a vector field the
+#: limit is the largest plausible absolute value of a component; for ``orientation`` it is the
+#: largest plausible deviation of the quaternion's norm from 1. A finite sample beyond a limit
+#: (an IMU saturating, a wrench of meganewtons, a zeroed quaternion) is skipped like a
+#: non-finite one and counted in :attr:`Log.implausible`. The values sit below the ranges of
+#: the common sensors (gyroscopes of +-1000 or +-2000 deg/s = 17.5 or 34.9 rad/s,
+#: accelerometers of +-8 or +-16 g = 78 or 157 m/s^2), so that their saturation is caught, and
+#: far above what a walking biped's torso and ankles see (LOLA, 61 kg: below 3 rad/s, 2 g,
+#: 1.5 kN and 300 N m). ``read_log(limits=...)`` replaces them ({} turns the check off).
+SENSOR_LIMITS: dict[str, dict[str, float]] = {
+    "/imu": {"orientation": 0.1, "angular_velocity": 15.0, "linear_acceleration": 60.0},
+    "/ft/right": {"force": 2.0e4, "torque": 2.0e3},
+    "/ft/left": {"force": 2.0e4, "torque": 2.0e3},
+}
+#: [s] A gap longer than this between usable samples of a sensor topic is a dropout, and a gap
+#: between ``/plan`` messages longer than ``PLAN_GAP_FACTOR`` times the median step is a plan
+#: gap; both are reported in :attr:`Log.warnings`. (The filter pipeline also stops re-using a
+#: held IMU sample once it is older than this, see :func:`jaxest.pipeline.steps_from_log`.)
+DROPOUT_S = 0.1
+PLAN_GAP_FACTOR = 10.0
+
 _BATCH = 8192  # messages decoded at once per channel (bounds memory, amortises numpy calls)
 
 
@@ -236,6 +258,7 @@ class Log(NamedTuple):
     skipped: dict[str, int]  # per sensor topic: non-finite samples skipped
     merged: dict[str, int]  # per sensor topic: finite samples superseded in the same step
     dropped: dict[str, int]  # per sensor topic: samples before the first plan step
+    implausible: dict[str, int]  # per sensor topic: finite samples beyond SENSOR_LIMITS, skipped
     warnings: tuple[str, ...]  # human-readable notes on all of the above
 
 
@@ -935,6 +958,73 @@ def _align(t_plan: np.ndarray, block: _Block) -> _Aligned:
     )
 
 
+def _where(t_ns: int) -> str:
+    return f"log_time {t_ns} ns ({_seconds(t_ns)} s)"
+
+
+def _beyond_limits(block: _Block, limits: Mapping[str, float]) -> tuple[np.ndarray, str | None]:
+    """(n,) bool: finite samples beyond the plausibility ``limits`` (see
+    :data:`SENSOR_LIMITS`), and a description of the first one (time, field, value)."""
+    n = block.t_ns.shape[0]
+    bad = np.zeros(n, dtype=bool)
+    first: tuple[int, str, Any] | None = None
+    for name, limit in limits.items():
+        v = block.cols.get(name)
+        if v is None:
+            continue
+        with np.errstate(invalid="ignore", over="ignore"):
+            if name == "orientation":
+                x = np.linalg.norm(v, axis=-1)
+                b = np.abs(x - 1.0) > limit
+            else:
+                x = np.max(np.abs(v), axis=-1) if v.ndim > 1 else np.abs(v)
+                b = x > limit
+        b &= block.valid
+        if b.any():
+            i = int(np.argmax(b))
+            if first is None or i < first[0]:
+                what = "norm" if name == "orientation" else "value"
+                first = (i, name, f"{what} {_short(v[i].tolist())}")
+            bad |= b
+    if first is None:
+        return bad, None
+    i, name, value = first
+    return bad, f"{_where(int(block.t_ns[i]))}, field {name!r}: {value}"
+
+
+def _dropout_warnings(topic: str, usable_ns: np.ndarray, t_plan: np.ndarray) -> list[str]:
+    """Gaps longer than :data:`DROPOUT_S` without a usable sample within the plan's time
+    span (the start and the end of the log count too)."""
+    if usable_ns.size == 0:
+        return [f"{topic}: no usable sample in the whole log"]
+    edges = np.concatenate([[t_plan[0]], usable_ns, [t_plan[-1]]])
+    edges = np.clip(edges, t_plan[0], t_plan[-1])
+    gaps = np.diff(edges)
+    long = np.flatnonzero(gaps > DROPOUT_S * 1e9)
+    if long.size == 0:
+        return []
+    j = int(long[np.argmax(gaps[long])])
+    return [
+        f"{topic}: {long.size} dropout(s) longer than {DROPOUT_S:g} s without a usable sample; "
+        f"the longest {gaps[j] / 1e9:.3f} s from {_where(int(edges[j]))}"
+    ]
+
+
+def _plan_gap_warnings(t_ns: np.ndarray) -> list[str]:
+    """/plan intervals longer than :data:`PLAN_GAP_FACTOR` times the median step."""
+    d = np.diff(t_ns)
+    med = float(np.median(d))
+    long = np.flatnonzero(d > PLAN_GAP_FACTOR * med)
+    if long.size == 0:
+        return []
+    j = int(long[np.argmax(d[long])])
+    return [
+        f"/plan: {long.size} gap(s) longer than {PLAN_GAP_FACTOR:g} x the median step "
+        f"({med / 1e9:.6f} s); the longest {d[j] / 1e9:.3f} s before step {j + 1} at "
+        f"{_where(int(t_ns[j + 1]))} (the filter predicts across it in one step)"
+    ]
+
+
 def _robot(path: str, meta: Mapping[str, str] | None) -> tuple[dict[str, float], tuple[str, ...]]:
     """``jaxest.robot`` -> floats, LOLA table F.1 for missing keys; raises on a bad value."""
     meta = meta or {}
@@ -974,7 +1064,12 @@ def _log_meta(path: str, meta: Mapping[str, str] | None) -> tuple[str | None, st
     return source, meta.get("scenario")
 
 
-def read_log(path: str | os.PathLike, require_ft: bool = False, require_truth: bool = False) -> Log:
+def read_log(
+    path: str | os.PathLike,
+    require_ft: bool = False,
+    require_truth: bool = False,
+    limits: Mapping[str, Mapping[str, float]] | None = None,
+) -> Log:
     """Read a LOG_FORMAT.md input log and align it to the plan steps.
 
     Args:
@@ -982,6 +1077,13 @@ def read_log(path: str | os.PathLike, require_ft: bool = False, require_truth: b
         require_ft: refuse a log without ``/ft/right`` and ``/ft/left`` (the KMS model needs
             them); otherwise missing FT topics give all-False masks and a warning.
         require_truth: refuse a log without ``/truth`` (evaluation, tuning).
+        limits: plausibility limits of sensor samples, ``{topic: {field: limit}}`` (default
+            :data:`SENSOR_LIMITS`; ``{}`` accepts every finite value). Samples beyond them are
+            skipped and counted in :attr:`Log.implausible`.
+
+    A required topic (``/plan``, ``/imu``, and the ones ``require_*`` names) must have at least
+    one usable sample. Plan gaps and sensor dropouts (:data:`DROPOUT_S`) are not errors; they
+    are reported in :attr:`Log.warnings`.
 
     Returns:
         A :class:`Log` (see its field comments for shapes and units).
@@ -1041,7 +1143,10 @@ def read_log(path: str | os.PathLike, require_ft: bool = False, require_truth: b
     out: dict[str, Any] = dict(plan.cols)
     out.update(switch=plan.switch, switch_shift=plan.shift, switch_yaw=plan.yaw)
     del plan
-    skipped, merged, dropped = {}, {}, {}
+    if T > 2:
+        warnings.extend(_plan_gap_warnings(t_ns))
+    limits = SENSOR_LIMITS if limits is None else limits
+    skipped, merged, dropped, implausible = {}, {}, {}, {}
     truth = None
     for topic in _SENSOR_TOPICS:
         spec = _SPECS[topic]
@@ -1051,19 +1156,40 @@ def read_log(path: str | os.PathLike, require_ft: bool = False, require_truth: b
             for name, k in spec.fields:
                 out[spec.prefix + name] = np.full((T, k), np.nan)
             out[spec.prefix + "mask"] = np.zeros(T, dtype=bool)
-            skipped[topic] = merged[topic] = dropped[topic] = 0
+            skipped[topic] = merged[topic] = dropped[topic] = implausible[topic] = 0
             warnings.append(f"{topic} absent: its mask is all False")
             continue
-        al = _align(t_ns, _topic_blocks(scan, topic))  # the topic's blocks are freed here
-        skipped[topic], merged[topic], dropped[topic] = al.skipped, al.merged, al.dropped
+        block = _topic_blocks(scan, topic)
+        bad, first_bad = _beyond_limits(block, limits.get(topic, {}))
+        n_bad = int((bad & (block.t_ns >= t_ns[0])).sum())
+        if n_bad:
+            block = block._replace(valid=block.valid & ~bad)
+            warnings.append(
+                f"{topic}: {n_bad} implausible samples skipped (beyond the limits "
+                f"{dict(limits[topic])}; the first at {first_bad})"
+            )
+        al = _align(t_ns, block)
+        skipped[topic], merged[topic], dropped[topic] = al.skipped - n_bad, al.merged, al.dropped
+        implausible[topic] = n_bad
         if al.dropped:
             warnings.append(f"{topic}: {al.dropped} messages before the first /plan step dropped")
-        if al.skipped:
-            warnings.append(f"{topic}: {al.skipped} non-finite samples skipped")
+        if skipped[topic]:
+            warnings.append(f"{topic}: {skipped[topic]} non-finite samples skipped")
         if al.merged:
             warnings.append(
                 f"{topic}: {al.merged} samples merged (several in one plan step: the latest kept)"
             )
+        usable = block.t_ns[block.valid & (block.t_ns >= t_ns[0])]
+        del block
+        if usable.size == 0 and topic in required:
+            raise LogFormatError(
+                path,
+                "required topic has no usable sample: every message is non-finite, implausible "
+                "(SENSOR_LIMITS) or before the first /plan step",
+                topic,
+            )
+        if topic != "/truth":
+            warnings.extend(_dropout_warnings(topic, usable, t_ns))
         if topic == "/truth":
             truth = Truth(**al.cols, mask=al.mask)
         else:
@@ -1100,6 +1226,7 @@ def read_log(path: str | os.PathLike, require_ft: bool = False, require_truth: b
         skipped=skipped,
         merged=merged,
         dropped=dropped,
+        implausible=implausible,
         warnings=tuple(warnings),
     )
 

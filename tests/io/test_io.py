@@ -272,8 +272,9 @@ def test_non_finite_sensor_samples_are_skipped_and_counted(tmp_path):
         b'{"orientation":[0,0,0,1],"angular_velocity":[0,-Infinity,0],"linear_acceleration":[0,0,9.8]}',
         b'{"orientation":[0,0,null,1],"angular_velocity":[0,0,0],"linear_acceleration":[0,0,9.8]}',
     ]
-    # samples at steps 0, 2, 5, 7 (200 Hz): all four non-finite
+    # samples at steps 0, 2, 5, 7 (200 Hz): all four non-finite; one finite sample at step 9
     topics["/imu"] = [(T0 + j * 5_000_000, raw_imu[j]) for j in range(4)]
+    topics["/imu"].append((T0 + 9 * STEP, imu_msg(9)))
     # a step with a non-finite sample and a later finite one keeps the finite one
     topics["/ft/right"] = [
         (T0, wrench_msg(0, force=[1.0, None, 2.0])),
@@ -284,7 +285,8 @@ def test_non_finite_sensor_samples_are_skipped_and_counted(tmp_path):
     ]
     log = jio.read_log(write_raw(tmp_path / "nf.mcap", topics))
     assert log.skipped["/imu"] == 4
-    assert not log.imu_mask.any() and np.isnan(log.imu_angular_velocity).all()
+    np.testing.assert_array_equal(np.flatnonzero(log.imu_mask), [9])
+    assert np.isnan(log.imu_angular_velocity[:9]).all()
     assert log.skipped["/ft/right"] == 3
     np.testing.assert_array_equal(log.ft_right_mask[:4], [True, False, False, True])
     np.testing.assert_array_equal(log.ft_right_force[0], [1.0, 2.0, 301.0])
@@ -716,6 +718,89 @@ def test_error_is_value_error_and_pickles(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------
+# Absurd values, logs without a usable sample, dropouts and plan gaps
+# ----------------------------------------------------------------------------------------------
+def test_implausible_samples_are_skipped_counted_and_named(tmp_path):
+    T = 20  # IMU samples at steps 0, 2, 5, 7, 10, 12, 15, 17
+    topics = basic_topics(T)
+    imu = topics["/imu"]
+    imu[1] = (imu[1][0], imu_msg(1, linear_acceleration=[0.0, 0.0, 156.9]))  # 16 g, saturated
+    imu[2] = (imu[2][0], imu_msg(2, angular_velocity=[34.9, 0.0, 0.0]))  # 2000 deg/s
+    imu[3] = (imu[3][0], imu_msg(3, orientation=[0.0, 0.0, 0.0, 0.0]))  # zeroed quaternion
+    imu[4] = (imu[4][0], imu_msg(4, orientation=[0.0, 0.0, 0.0, 1.05]))  # within 0.1: kept
+    ftr = topics["/ft/right"]
+    ftr[8] = (ftr[8][0], wrench_msg(8, force=[0.0, 0.0, 2.5e6]))  # meganewtons
+    p = write_raw(tmp_path / "absurd.mcap", topics)
+    log = jio.read_log(p)
+    np.testing.assert_array_equal(np.flatnonzero(log.imu_mask), [0, 10, 12, 15, 17])
+    assert log.implausible["/imu"] == 3 and log.skipped["/imu"] == 0
+    assert log.implausible["/ft/right"] == 1 and log.implausible["/ft/left"] == 0
+    assert log.ft_right_force[4, 2] == 300.0 + 9  # step 4's other (later) sample is kept
+    t1 = imu[1][0]
+    want = (f"/imu: 3 implausible samples skipped (beyond the limits "
+            f"{jio.SENSOR_LIMITS['/imu']}; the first at log_time {t1} ns "
+            f"({t1 // 10**9}.{t1 % 10**9:09d} s), field 'linear_acceleration': value "
+            "[0.0, 0.0, 156.9])")
+    assert want in log.warnings, log.warnings
+    assert any(w.startswith("/ft/right: 1 implausible samples skipped") and "2500000.0" in w
+               for w in log.warnings)
+    # the limits can be replaced (here: turned off)
+    loose = jio.read_log(p, limits={})
+    assert loose.imu_mask.sum() == 8 and loose.implausible["/imu"] == 0
+    assert loose.imu_linear_acceleration[2, 2] == 156.9
+
+
+@pytest.mark.parametrize("how", ["non-finite", "implausible", "before the plan"])
+def test_required_topic_without_a_usable_sample_is_refused(tmp_path, how):
+    topics = basic_topics(10)
+    if how == "non-finite":
+        topics["/imu"] = [(t, imu_msg(0, angular_velocity=[None, 0, 0])) for t, _ in topics["/imu"]]
+    elif how == "implausible":
+        topics["/imu"] = [(t, imu_msg(0, linear_acceleration=[0, 0, 1e3]))
+                          for t, _ in topics["/imu"]]
+    else:
+        topics["/imu"] = [(T0 - 10**6 * (j + 1), imu_msg(j)) for j in range(3)][::-1]
+    p = write_raw(tmp_path / "nouse.mcap", topics)
+    with pytest.raises(LogFormatError, match="required topic has no usable sample") as ei:
+        jio.read_log(p)
+    check_error(ei.value, p, "/imu")
+
+
+def test_force_sensors_without_a_usable_sample_are_refused_for_kms_only(tmp_path):
+    topics = basic_topics(10)
+    topics["/ft/left"] = [(t, wrench_msg(0, force=[float("nan")] * 3)) for t, _ in topics["/ft/left"]]
+    p = write_raw(tmp_path / "ftnan.mcap", topics)
+    log = jio.read_log(p)  # the contact model does not need them: accepted, with a warning
+    assert not log.ft_left_mask.any() and log.skipped["/ft/left"] == 20
+    assert "/ft/left: no usable sample in the whole log" in log.warnings
+    with pytest.raises(LogFormatError, match="no usable sample") as ei:
+        jio.read_log(p, require_ft=True)
+    check_error(ei.value, p, "/ft/left")
+
+
+def test_dropouts_and_plan_gaps_are_reported(tmp_path):
+    T = 400  # 0.8 s of plan
+    topics = basic_topics(T, ft=False)
+    imu = [(t, imu_msg(j % 10)) for j, (t, _m) in enumerate(topics["/imu"])]
+    start, stop = T0 + 100_000_000, T0 + 350_000_000  # no IMU sample for 0.25 s
+    topics["/imu"] = [(t, m) for t, m in imu if not start < t < stop]
+    plan = topics["/plan"]
+    # the plan (not the IMU) pauses for 2 s after step 300
+    topics["/plan"] = plan[:300] + [(t + 2 * 10**9, m) for t, m in plan[300:]]
+    topics["/imu"] = [(t + (2 * 10**9 if t > plan[299][0] else 0), m) for t, m in topics["/imu"]]
+    log = jio.read_log(write_raw(tmp_path / "gaps.mcap", topics))
+    assert log.t_ns.shape == (T,) and log.dt[300] == pytest.approx(2.002)
+    t_gap = plan[300][0] + 2 * 10**9
+    assert (f"/plan: 1 gap(s) longer than 10 x the median step (0.002000 s); the longest "
+            f"2.002 s before step 300 at log_time {t_gap} ns "
+            f"({t_gap // 10**9}.{t_gap % 10**9:09d} s) (the filter predicts across it in one "
+            "step)") in log.warnings
+    # two IMU dropouts: the 0.255 s one, and the plan's pause (no IMU sample across it either)
+    drop = [w for w in log.warnings if w.startswith("/imu: 2 dropout(s) longer than 0.1 s")]
+    assert len(drop) == 1 and "the longest 2.005 s" in drop[0], log.warnings
+
+
+# ----------------------------------------------------------------------------------------------
 # Writing
 # ----------------------------------------------------------------------------------------------
 def _arrays(T=50, seed=0):
@@ -731,6 +816,7 @@ def _arrays(T=50, seed=0):
     d["switch_yaw"][30] = 0.25
     for n, k in jio.IMU_FIELDS:
         d["imu_" + n] = rng.standard_normal((T, k))
+    d["imu_orientation"] /= np.linalg.norm(d["imu_orientation"], axis=1, keepdims=True)
     d["imu_mask"] = np.tile([True, False, True, False, False], T // 5)
     d["imu_linear_acceleration"][2, 1] = np.nan  # written as a missing sample
     for side in ("right", "left"):
