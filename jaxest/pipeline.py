@@ -61,8 +61,29 @@ def source_preset(log: io.Log, override: str | None = None) -> str:
     return "REAL" if (log.source or "sim").lower() == "real" else "SIM"
 
 
-def steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
-    """The :class:`Steps` of one log for the configured estimator."""
+def steps_from_log(
+    log: io.Log, config: E.EstimatorConfig, max_hold: float | None = io.DROPOUT_S
+) -> Steps:
+    """The :class:`Steps` of one log for the configured estimator.
+
+    ``max_hold`` [s]: in the thesis's ``hold`` IMU mode a sample is re-used at every step
+    until the next one arrives; during a dropout that would feed the filter a stale sample as
+    fresh for seconds. Steps more than ``max_hold`` after the last usable IMU sample are
+    therefore pure predictions (their measurement mask is False). ``None`` holds forever
+    (the thesis). Default :data:`jaxest.io.DROPOUT_S`, the reader's dropout threshold.
+    """
+    steps = _steps_from_log(log, config)
+    if max_hold is None:
+        return steps
+    m = np.asarray(log.imu_mask, bool)
+    last = np.maximum.accumulate(np.where(m, np.arange(m.shape[0]), -1))
+    t = np.asarray(log.t)
+    age = np.where(last >= 0, t - t[np.maximum(last, 0)], np.inf)
+    fresh = jnp.asarray(age <= max_hold)
+    return steps._replace(mask=steps.mask & fresh[:, None])
+
+
+def _steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
     plan = {k: getattr(log, k) for k in PLAN_FIELDS}
     imu = {
         "orientation": log.imu_orientation,

@@ -376,9 +376,12 @@ def initial_belief(params: EstimatorParams, steps: Steps) -> Gaussian:
 
 # --------------------------------------------------------------------------- data
 def _forward_fill_index(mask: np.ndarray) -> np.ndarray:
-    """(T,) index of the last True at or before each step (0 before the first)."""
+    """(T,) index of the last True at or before each step; before the first True, the first
+    True (a sensor that starts after the plan lends its first sample to the prior instead of
+    a NaN); 0 when there is none."""
     idx = np.where(mask, np.arange(mask.shape[0]), -1)
-    return np.maximum(np.maximum.accumulate(idx), 0)
+    filled = np.maximum.accumulate(idx)
+    return np.where(filled < 0, int(np.argmax(mask)), filled)
 
 
 def _previous_sample_index(mask: np.ndarray, last: np.ndarray, hold: bool) -> np.ndarray:
