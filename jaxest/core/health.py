@@ -8,8 +8,8 @@ flag                    bit   the step's filtered estimate ...
 ======================  ====  =================================================================
 ``NONFINITE``           1     has a non-finite entry in its mean or covariance
 ``NOT_SPD``             2     has a finite covariance that is not symmetric positive definite
-                              (its Cholesky factorisation fails, or P - P^T exceeds
-                              ``sym_rtol`` max|P|)
+                              (a pivot of its L D L^T factorisation is not positive,
+                              or P - P^T exceeds ``sym_rtol`` max|P|)
 ``NIS_HIGH``            4     follows innovations far outside their covariance for long: over
                               the last ``window`` steps the sum of the NIS exceeds
                               ``nis_factor`` times the sum of its degrees of freedom (counted
@@ -103,12 +103,33 @@ def covariance_flags(mean: Array, cov: Array, sym_rtol: float = 1e-9) -> Array:
     """
     finite = jnp.all(jnp.isfinite(mean), axis=-1) & jnp.all(jnp.isfinite(cov), axis=(-2, -1))
     safe = jnp.where(finite[..., None, None], cov, jnp.eye(cov.shape[-1], dtype=cov.dtype))
-    chol_ok = jnp.all(jnp.isfinite(jnp.linalg.cholesky(safe)), axis=(-2, -1))
+    chol_ok = jnp.all(elimination_pivots(0.5 * (safe + jnp.swapaxes(safe, -1, -2))) > 0, -1)
     asym = jnp.max(jnp.abs(safe - jnp.swapaxes(safe, -1, -2)), axis=(-2, -1))
     sym_ok = asym <= sym_rtol * jnp.max(jnp.abs(safe), axis=(-2, -1))
     return jnp.where(
         finite, jnp.where(chol_ok & sym_ok, 0, NOT_SPD), NONFINITE
     ).astype(jnp.int32)
+
+
+def elimination_pivots(P: Array) -> Array:
+    """(..., n) pivots of Gaussian elimination without pivoting of P (..., n, n), i.e. the
+    diagonal of D in P = L D L^T; a symmetric P is positive definite exactly when all of them
+    are positive (the squares of the Cholesky diagonal).
+
+    Written with plain array operations (n unrolled rank-1 updates), not LAPACK: on jax 0.10's
+    CPU backend a program with this check as a second LAPACK Cholesky next to the NIS's hung
+    (all threads waiting) on its second execution inside the pipeline. For the n <= ~30
+    states of a filter the cost is negligible next to the filter step.
+    """
+    n = P.shape[-1]
+    A = P
+    pivots = []
+    for k in range(n):
+        d = A[..., k, k]
+        pivots.append(d)
+        col = A[..., :, k] / jnp.where(d == 0, 1.0, d)[..., None]
+        A = A - col[..., :, None] * A[..., k, None, :]
+    return jnp.stack(pivots, axis=-1)
 
 
 def belief_is_healthy(belief: Gaussian) -> Array:
