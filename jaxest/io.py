@@ -176,6 +176,20 @@ SENSOR_LIMITS: dict[str, dict[str, float]] = {
     "/ft/right": {"force": 2.0e4, "torque": 2.0e3},
     "/ft/left": {"force": 2.0e4, "torque": 2.0e3},
 }
+#: Plausibility limits of ``/plan`` values: the largest absolute value of any component, SI
+#: units (positions in the stance-foot frame T [m], velocities [m/s], accelerations [m/s^2],
+#: angles [rad], rates [rad/s], angular accelerations [rad/s^2]). They are two orders of
+#: magnitude above anything a walking biped plans (the sample logs stay below 0.9 m, 2.4 m/s,
+#: 1.7 m/s^2, 0.01 rad), so only corrupt values or wrong units (mm for m) exceed them. The
+#: plan is not a sensor, so a step cannot be skipped: a log that exceeds them is refused.
+PLAN_LIMITS: dict[str, float] = {
+    "com_position": 100.0, "com_velocity": 100.0, "com_acceleration": 1000.0,
+    "right_foot_position": 100.0, "right_foot_velocity": 100.0,
+    "left_foot_position": 100.0, "left_foot_velocity": 100.0,
+    "torso_tilt": 10.0, "torso_tilt_rate": 100.0, "torso_tilt_acceleration": 1.0e4,
+    "foot_tilt_correction": 10.0, "foot_tilt_correction_rate": 100.0,
+    "foot_height_correction": 10.0, "switch_shift": 100.0,
+}
 #: [s] A gap longer than this between usable samples of a sensor topic is a dropout, and a gap
 #: between ``/plan`` messages longer than ``PLAN_GAP_FACTOR`` times the median step is a plan
 #: gap; both are reported in :attr:`Log.warnings`. (The filter pipeline also stops re-using a
@@ -1142,6 +1156,20 @@ def read_log(
 
     out: dict[str, Any] = dict(plan.cols)
     out.update(switch=plan.switch, switch_shift=plan.shift, switch_yaw=plan.yaw)
+    for name, limit in PLAN_LIMITS.items():
+        v = out[name]
+        over = (np.max(np.abs(v), axis=-1) if v.ndim > 1 else np.abs(v)) > limit
+        if over.any():
+            i = int(np.argmax(over))
+            raise LogFormatError(
+                path,
+                f"implausible value {_short(v[i].tolist())}: beyond the limit |x| <= {limit:g} "
+                "(SI units, PLAN_LIMITS)",
+                "/plan",
+                i,
+                int(t_ns[i]),
+                "stance_switch.shift" if name == "switch_shift" else name,
+            )
     del plan
     if T > 2:
         warnings.extend(_plan_gap_warnings(t_ns))

@@ -31,10 +31,10 @@ PLAN_SCHEMA = "jaxest.Plan"
 # ----------------------------------------------------------------------------------------------
 def plan_msg(k: int, **over) -> dict:
     """A valid jaxest.Plan message for step k (values depend on k)."""
-    x = 0.001 * k
+    x = 0.001 * (k % 1000)  # bounded: long logs stay within io.PLAN_LIMITS
     d = {
         "com_position": [x, 0.1, 0.9],
-        "com_velocity": [0.2, 0.0, 0.01 * k],
+        "com_velocity": [0.2, 0.0, 0.01 * (k % 1000)],
         "com_acceleration": [0.0, -0.1, 0.0],
         "right_foot_position": [0.0, -0.1, 0.0],
         "right_foot_velocity": [0.0, 0.0, 0.0],
@@ -748,6 +748,21 @@ def test_implausible_samples_are_skipped_counted_and_named(tmp_path):
     loose = jio.read_log(p, limits={})
     assert loose.imu_mask.sum() == 8 and loose.implausible["/imu"] == 0
     assert loose.imu_linear_acceleration[2, 2] == 156.9
+
+
+@pytest.mark.parametrize("field, value", [
+    ("com_position", [0.0, 0.1, 900.0]),  # millimetres where metres belong
+    ("com_acceleration", [0.0, 1e200, 0.0]),
+    ("torso_tilt", [0.0, 12.0]),
+])
+def test_implausible_plan_value_is_refused(tmp_path, field, value):
+    topics = basic_topics(10)
+    t6 = topics["/plan"][6][0]
+    topics["/plan"][6] = (t6, plan_msg(6, **{field: value}))
+    p = write_raw(tmp_path / "plan_absurd.mcap", topics)
+    with pytest.raises(LogFormatError, match=r"implausible value .*PLAN_LIMITS") as ei:
+        jio.read_log(p)
+    check_error(ei.value, p, "/plan", 6, t6, field)
 
 
 @pytest.mark.parametrize("how", ["non-finite", "implausible", "before the plan"])
