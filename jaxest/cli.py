@@ -1,11 +1,16 @@
 """The ``jaxest`` command line.
 
-Exit codes (stable, for scripts):
+Exit codes (stable, for scripts; where several apply, the highest of 4, 3, 1 wins):
   0  success;
-  1  the run finished but a result failed its own check (a non-finite estimate, a filter that
-     did not converge);
-  2  bad usage (unknown option, bad value: typer's convention);
-  3  one or more input files were refused (LOG_FORMAT.md "Bad input"); the others were done.
+  1  the run finished but a result failed its own check (a filter that diverged: non-finite
+     state, covariance not positive definite, or innovations far outside their covariance;
+     a simulator solve that did not converge); the outputs were written and say so;
+  2  bad usage (unknown option, bad value, outputs that would collide or replace inputs:
+     typer's convention);
+  3  one or more input files were refused (LOG_FORMAT.md "Bad input"); the others were done;
+  4  one or more logs failed for another reason (an error while filtering or writing: a full
+     disk, memory, a bug); the others were done;
+  130  interrupted (Ctrl-C); the outputs written so far are complete, a rerun resumes.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ app = typer.Typer(
 
 EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 3
+EXIT_FAILED = 4
+EXIT_INTERRUPTED = 130
 
 
 class ModelChoice(str, Enum):
@@ -78,7 +85,7 @@ def _fmt_errors(errs: dict) -> str:
 
 @app.command("filter")
 def filter_cmd(
-    logs: List[Path] = typer.Argument(..., help="Input MCAP logs (LOG_FORMAT.md). Several logs are filtered as one batch."),
+    logs: List[Path] = typer.Argument(..., help="Input MCAP logs (LOG_FORMAT.md). Logs are filtered batch_size at a time as one vmap batch."),
     out: Path = typer.Option(..., "--out", "-o", help="Output: a .mcap file for one log, else a folder (each output keeps its log's file name)."),
     model: ModelChoice = typer.Option(ModelChoice.KON, help="KON: modelled ground contact (thesis's choice); KMS: driven by the ankle force sensors."),
     meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL: integrated IMU accelerations (eq. 3.34-3.37, thesis's choice); ACC: accelerations directly."),
@@ -86,13 +93,21 @@ def filter_cmd(
     params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON from `jaxest tune`) instead of the presets."),
     smooth: bool = typer.Option(False, "--smooth", help="Also run the RTS smoother and write /smoothed."),
     theta: float = typer.Option(1.0, help="Theta method of the prediction: 0 explicit Euler (thesis), 0.5 trapezoid, 1 implicit Euler (default; Newton)."),
-    imu_mode: str = typer.Option("hold", help="'hold': re-use each IMU sample at every step (thesis); 'mask': use each sample once."),
+    imu_mode: str = typer.Option("hold", help="'hold': re-use each IMU sample at every step (thesis), for at most 0.1 s; 'mask': use each sample once."),
     external_force: bool = typer.Option(False, help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension)."),
-    reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension)."),
+    reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension) or the filter diverges (non-finite state, covariance not positive definite)."),
     chunk: int = typer.Option(2048, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats)."),
+    batch_size: int = typer.Option(8, min=1, help="Logs read, filtered and written at a time (memory ~ batch_size logs)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Filter every log again, even when its output is up to date (by default a complete output made from the same input with the same settings is kept: an interrupted run resumes)."),
+    report: Optional[Path] = typer.Option(None, help="Write a JSON report of every log's outcome here (updated after every batch)."),
 ) -> None:
-    """Filter logs with the thesis's EKF and write /estimate per LOG_FORMAT.md."""
-    from jaxest import io, pipeline
+    """Filter logs with the thesis's EKF and write /estimate per LOG_FORMAT.md.
+
+    A log that is refused or fails is reported and the others are still done; a summary ends
+    the run. Outputs are written atomically, and a rerun skips logs whose output is complete
+    and up to date, so an interrupted batch resumes without redoing finished logs.
+    """
+    from jaxest import batch, pipeline
     from jaxest.biped import estimator as E
     from jaxest.core.theta import ThetaConfig
 
@@ -106,62 +121,42 @@ def filter_cmd(
         imu_mode=imu_mode, external_force=external_force, reset=reset,
     )
     tuned = pipeline.load_params(params) if params else None
+    try:
+        batch.check_tuned(tuned, str(params))
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--params")
     fitted = (tuned or {}).get("config", {})
     for key, value in (("model", model.value), ("meas", meas.value), ("theta", theta),
                        ("imu_mode", imu_mode)):
         if key in fitted and fitted[key] != value:
             typer.echo(f"warning: {params} was fitted with {key}={fitted[key]!r}, this run uses "
                        f"{value!r}", err=True)
+    settings = batch.Settings(config=config, preset=preset.value if preset else None,
+                              tuned=tuned, smooth=smooth, chunk=chunk, batch_size=batch_size)
     t0 = time.perf_counter()
-    loaded, failed = [], 0
-    for path in logs:
-        try:
-            log = io.read_log(path, require_ft=model == ModelChoice.KMS)
-        except (io.LogFormatError, OSError) as exc:
-            typer.echo(f"error: {exc}", err=True)
-            failed += 1
-            continue
-        for w in log.warnings:
-            if model == ModelChoice.KON and w.startswith("/ft/"):
-                continue  # the contact model does not use the force sensors
-            typer.echo(f"warning: {path.name}: {w}", err=True)
-        loaded.append(log)
-    if not loaded:
-        raise typer.Exit(EXIT_BAD_INPUT)
+    try:
+        batch.plan_outputs(logs, out)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--out")
+    with _progress() as bar:
+        task = bar.add_task("filtering", total=1)
 
-    sources = {pipeline.source_preset(lg, preset.value if preset else None) for lg in loaded}
-    groups = {s: [lg for lg in loaded if pipeline.source_preset(lg, preset.value if preset else None) == s] for s in sources}
-    bad_result = False
-    for source, group in groups.items():
-        noise = pipeline.noise_for(source, config, tuned)
-        steps = [pipeline.steps_from_log(lg, config) for lg in group]
-        prm = [pipeline.params_from_log(lg, source, config, tuned) for lg in group]
-        with _progress() as bar:
-            task = bar.add_task(f"filtering {len(group)} log(s), preset {source}", total=1)
-            ests = pipeline.estimate_steps(
-                steps, prm, noise, config, chunk=chunk, smooth=smooth,
-                progress=lambda d, n: bar.update(task, completed=d, total=n))
-        for lg, st, est in zip(group, steps, ests):
-            target = out if out.suffix == ".mcap" else out / Path(lg.path).name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            pipeline.write_outputs(target, lg, est)
-            finite = bool(np.isfinite(est.mean).all())
-            conv = float(np.mean(est.converged))
-            bad_result |= not finite
-            typer.echo(f"{Path(lg.path).name}: {len(est.mean)} steps, preset {source}, "
-                       f"IMU samples skipped {lg.skipped.get('/imu', 0)}, Newton max "
-                       f"{int(est.iterations.max())} it, converged {100 * conv:.1f} %, "
-                       f"resets {int(est.reset.sum())}, loglik {float(est.log_likelihood.sum()):.1f} "
-                       f"-> {target}")
-            errs = pipeline.truth_errors(est, st, lg)
-            if errs is not None:
-                typer.echo(f"  RMSE vs truth, filter : {_fmt_errors(errs.filter)}")
-                typer.echo(f"  RMSE vs truth, IMU only: {_fmt_errors(errs.imu)}")
-    typer.echo(f"done in {time.perf_counter() - t0:.1f} s ({len(loaded)} filtered, {failed} refused)")
-    if failed:
-        raise typer.Exit(EXIT_BAD_INPUT)
-    if bad_result:
-        raise typer.Exit(EXIT_CHECK_FAILED)
+        def progress(what: str, done: int, total: int) -> None:
+            bar.update(task, description=what, completed=done, total=total)
+
+        try:
+            outcomes = batch.run_batch(
+                logs, out, settings, overwrite=overwrite, report=report,
+                echo=typer.echo, warn=lambda w: typer.echo(w, err=True), progress=progress)
+        except KeyboardInterrupt:
+            typer.echo("interrupted: the outputs written so far are complete; rerun the same "
+                       "command to resume", err=True)
+            raise typer.Exit(EXIT_INTERRUPTED)
+    for line in batch.summary_lines(outcomes, time.perf_counter() - t0):
+        typer.echo(line)
+    code = batch.exit_code(outcomes)
+    if code:
+        raise typer.Exit(code)
 
 
 @app.command()

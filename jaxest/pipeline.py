@@ -23,8 +23,11 @@ from jaxest.biped import estimator as E
 from jaxest.biped import imu as imu_mod
 from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
+import functools
+
 from jaxest.core import data as core_data
 from jaxest.core import diagnostics, ekf
+from jaxest.core import health as H
 from jaxest.core.smoother import boundary, rts_smoother
 from jaxest.core.types import Gaussian, Noise, Steps
 
@@ -37,7 +40,9 @@ class LogEstimate(NamedTuple):
     the external force if configured); com_position, com_velocity (T, 3) in I;
     log_likelihood (T,); nis (T,), dof (T,); iterations (T,) Newton iterations (larger of the
     two planes), converged (T,) bool; reset (T,) bool; smoothed_mean / smoothed_P_diag
-    (T, n) or None.
+    (T, n) or None; health (T,) int32 flags of :mod:`jaxest.core.health` (0 healthy),
+    nis_ratio (T,) the windowed NIS over its degrees of freedom, health_summary the log's
+    :class:`~jaxest.core.health.HealthSummary` (numpy scalars).
     """
 
     mean: np.ndarray
@@ -52,6 +57,9 @@ class LogEstimate(NamedTuple):
     reset: np.ndarray
     smoothed_mean: np.ndarray | None
     smoothed_P_diag: np.ndarray | None
+    health: np.ndarray | None = None
+    nis_ratio: np.ndarray | None = None
+    health_summary: H.HealthSummary | None = None
 
 
 def source_preset(log: io.Log, override: str | None = None) -> str:
@@ -145,7 +153,26 @@ def _lean(result, steps, gamma):
         jnp.diagonal(result.filtered.cov, axis1=-2, axis2=-1),
         com[0], com[1], result.log_likelihood, q, dof,
         result.aux.iterations, result.aux.converged, result.reset,
+        H.covariance_flags(result.filtered.mean, result.filtered.cov),
     )
+
+
+@functools.partial(jax.jit, static_argnums=(4,))
+def _batch_health(cov_flags, nis, dof, valid, config: H.HealthConfig):
+    """Whole-log health of a batch: cov_flags, nis, dof, valid (B, T) -> (flags (B, T),
+    nis_ratio (B, T), HealthSummary with (B,) leaves)."""
+    nis_flags, ratio = H.nis_window(nis, dof, config)
+    step = H.StepHealth(cov_flags | nis_flags, ratio)
+    return step.flags, ratio, H.summarize(step, valid)
+
+
+@functools.lru_cache(maxsize=None)
+def _model(config: E.EstimatorConfig):
+    """The estimator's model; with ``config.reset`` its reset hook also restarts a filter
+    whose posterior went non-finite or lost positive definiteness (cached, so that jit reuses
+    the compilation)."""
+    model = E.make_model(config)
+    return H.with_divergence_reset(model) if config.reset else model
 
 
 _batch_filter = jax.jit(jax.vmap(ekf.filter, in_axes=(None, 0, None, 0, 0)))
@@ -164,14 +191,17 @@ def estimate_steps(
     chunk: int = 2048,
     smooth: bool = False,
     progress=None,
+    health_config: H.HealthConfig = H.HealthConfig(),
 ) -> list[LogEstimate]:
     """Filter (and optionally smooth) a batch of prepared logs in time chunks.
 
-    ``progress(done_chunks, total_chunks)`` is called after each chunk if given.
+    ``progress(done_chunks, total_chunks)`` is called after each chunk if given. Every log
+    gets per-step health flags and a summary (:mod:`jaxest.core.health`, thresholds
+    ``health_config``); with ``config.reset`` a diverged filter restarts from the prior.
     Memory: the filter holds one chunk of full covariances per log (chunk x n^2 floats);
     smoothing keeps every chunk's full result on the host until the backward pass.
     """
-    model = E.make_model(config)
+    model = _model(config)
     B = len(steps_list)
     lengths = [int(s.z.shape[0]) for s in steps_list]
     n_chunks = max(1, -(-max(lengths) // chunk))
@@ -205,6 +235,11 @@ def estimate_steps(
         sm_mean = np.concatenate([p[0] for p in parts], axis=1)
         sm_diag = np.concatenate([p[1] for p in parts], axis=1)
 
+    cov_flags = cols.pop()
+    valid = np.arange(cov_flags.shape[1])[None, :] < np.asarray(lengths)[:, None]
+    flags, ratio, summary = jax.device_get(
+        _batch_health(cov_flags, cols[5], cols[6], valid, health_config))
+
     results = []
     for b in range(B):
         T = lengths[b]
@@ -212,8 +247,18 @@ def estimate_steps(
             *(col[b, :T] for col in cols),
             smoothed_mean=None if sm_mean is None else sm_mean[b, :T],
             smoothed_P_diag=None if sm_diag is None else sm_diag[b, :T],
+            health=flags[b, :T],
+            nis_ratio=ratio[b, :T],
+            health_summary=H.HealthSummary(*(np.asarray(v[b]) for v in summary)),
         ))
     return results
+
+
+def health_text(est: LogEstimate, log: io.Log | None = None) -> str:
+    """One line on the log's filter health: ``"ok"`` or ``"DIVERGED: ..."`` with the first
+    step (and time, relative to the log's start) of each flag and the number of resets."""
+    t = None if log is None else np.asarray(log.t) - float(log.t[0])
+    return H.describe(est.health_summary, t, int(np.sum(est.reset)))
 
 
 class Errors(NamedTuple):
@@ -275,15 +320,24 @@ def _imu_dead_reckoning(steps: Steps, tv: np.ndarray, ts: np.ndarray) -> dict:
     }
 
 
-def write_outputs(path: str | Path, log: io.Log, est: LogEstimate) -> None:
-    """Write ``/estimate`` per LOG_FORMAT.md (plus ``/filter_health`` and, if smoothed,
-    ``/smoothed``), atomically."""
+def write_outputs(
+    path: str | Path, log: io.Log, est: LogEstimate, metadata: dict | None = None
+) -> None:
+    """Write ``/estimate`` per LOG_FORMAT.md (plus ``/filter_health`` with the per-step
+    health flags and, if smoothed, ``/smoothed``), atomically. Metadata: ``jaxest.estimate``
+    (the source log, plus ``metadata``'s string entries) and ``jaxest.health``
+    (:func:`health_metadata`). A non-finite estimate is written as null and always comes with
+    ``jaxest.health`` status "diverged"."""
+    health = {}
+    if est.health is not None:
+        health = {"health_flags": est.health.astype(np.int64), "nis_window_ratio": est.nis_ratio}
     extra = {
         "/filter_health": {
             "log_likelihood": est.log_likelihood, "nis": est.nis,
             "newton_iterations": est.iterations.astype(np.float64),
             "converged": est.converged.astype(np.float64),
             "reset": est.reset.astype(np.float64),
+            **health,
         },
     }
     if est.smoothed_mean is not None:
@@ -297,8 +351,31 @@ def write_outputs(path: str | Path, log: io.Log, est: LogEstimate) -> None:
     io.write_estimate(
         str(path), log.t_ns, est.mean[:, :6], est.mean[:, 6:12], est.P_diag[:, :6],
         est.P_diag[:, 6:12], est.com_position, est.com_velocity, extra_topics=extra,
-        metadata={"jaxest.estimate": {"source_log": str(log.path)}},
+        metadata={"jaxest.estimate": {"source_log": str(log.path), **(metadata or {})},
+                  **health_metadata(est, log)},
     )
+
+
+def health_metadata(est: LogEstimate, log: io.Log) -> dict:
+    """The ``jaxest.health`` metadata record of an output file: ``status`` ("ok" or
+    "diverged"), ``flags`` (the OR of every step's flags, decimal), ``final_flags``,
+    ``resets``, ``description`` (:func:`health_text`), and per flag its first step and number
+    of steps (``first_nonfinite``, ``steps_nonfinite``, ... ``_not_spd``, ``_nis_high``)."""
+    s = est.health_summary
+    if s is None:
+        return {}
+    rec = {
+        "status": "ok" if int(s.flags) == 0 else "diverged",
+        "flags": str(int(s.flags)),
+        "final_flags": str(int(s.final_flags)),
+        "resets": str(int(np.sum(est.reset))),
+        "max_nis_window_ratio": repr(float(s.max_nis_ratio)),
+        "description": health_text(est, log),
+    }
+    for j, name in enumerate(("nonfinite", "not_spd", "nis_high")):
+        rec[f"first_{name}"] = str(int(s.first[j]))
+        rec[f"steps_{name}"] = str(int(s.count[j]))
+    return {"jaxest.health": rec}
 
 
 def read_topics(path: str | Path, topics: Sequence[str]) -> dict:

@@ -1,0 +1,407 @@
+"""Batch filtering of many logs (``jaxest filter a.mcap b.mcap ...``): one bad log never stops
+the others, and an interrupted run resumes where it stopped.
+
+* **Per-log outcomes.** Every log ends as one :class:`Outcome`:
+
+  ======================  ==========================================================  ========
+  status                  meaning                                                       output
+  ======================  ==========================================================  ========
+  ``done``                filtered, written, healthy                                    written
+  ``diverged``            filtered and written, but the health flags fired
+                          (:mod:`jaxest.core.health`); the output says so in
+                          ``jaxest.health`` and in ``/filter_health``                   written
+  ``up to date``          an earlier run wrote a complete output with the same
+                          input and settings (see resume); counted as done or
+                          diverged by its recorded health                               kept
+  ``refused``             the input breaks LOG_FORMAT.md (:class:`LogFormatError`)
+                          or cannot be opened                                           none
+  ``failed``              an error while preparing, filtering or writing (a full
+                          disk, memory, a bug); the message names the exception         none
+  ======================  ==========================================================  ========
+
+  Nothing is ever half-written: outputs go through :func:`jaxest.io.atomic_path`.
+* **Memory.** Logs are read, filtered and written ``batch_size`` at a time (one ``vmap``
+  batch), so thousands of logs need the memory of one batch. A last, smaller batch is padded
+  with copies of its last log so that every batch reuses one compiled program.
+* **Resume.** Each output records a fingerprint in its ``jaxest.estimate`` metadata: the input's
+  size and modification time, and a hash of every setting that changes the result (model,
+  measurement, preset, theta, IMU mode, extensions, smoothing, the parameter file's contents,
+  the health thresholds, the IMU hold limit, the jaxest version). A log is skipped when its
+  output exists, is a complete MCAP file (summary present, as many ``/estimate`` messages as it
+  records steps) and carries the same fingerprint; otherwise it is filtered again. So a rerun
+  after an interruption redoes only what is missing, a changed setting or input redoes what it
+  affects, and ``overwrite=True`` redoes everything.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple, Sequence
+
+import numpy as np
+
+import jaxest
+from jaxest import io, pipeline
+from jaxest.biped import estimator as E
+from jaxest.core import health as H
+
+FORMAT = "jaxest.estimate/1"
+STATUSES = ("done", "diverged", "up to date", "refused", "failed")
+
+
+class Outcome(NamedTuple):
+    """What became of one log. ``status`` is one of :data:`STATUSES`; ``reason`` the error
+    (refused, failed) or the health description (done, diverged, up to date); ``health`` "ok"
+    or "diverged" ("" when there is no output); ``steps`` the filter steps (0 when none)."""
+
+    log: str
+    output: str
+    status: str
+    reason: str
+    health: str
+    steps: int
+    skipped_samples: int = 0  # non-finite IMU samples skipped
+    implausible_samples: int = 0  # IMU samples beyond io.SENSOR_LIMITS, skipped
+
+
+class Settings(NamedTuple):
+    """Everything that changes a result (the resume fingerprint hashes it), plus how the work
+    is cut up (which does not change results)."""
+
+    config: E.EstimatorConfig
+    preset: str | None = None  # "SIM" | "REAL" | None (each log's source)
+    tuned: dict | None = None  # a parameter file's contents (pipeline.load_params)
+    smooth: bool = False
+    max_hold: float | None = io.DROPOUT_S
+    health: H.HealthConfig = H.HealthConfig()
+    chunk: int = 2048  # not in the fingerprint
+    batch_size: int = 8  # not in the fingerprint
+
+
+def settings_fingerprint(settings: Settings) -> str:
+    """sha256 (hex) of the settings that change a result."""
+    c = settings.config
+    desc = {
+        "format": FORMAT,
+        "jaxest": jaxest.__version__,
+        "model": c.model, "meas": c.meas, "theta": repr(c.theta), "imu_mode": c.imu_mode,
+        "external_force": c.external_force, "reset": c.reset,
+        "reset_tolerance": c.reset_tolerance, "config": repr(c),
+        "preset": settings.preset, "smooth": settings.smooth, "max_hold": settings.max_hold,
+        "health": list(settings.health),
+        "tuned": None if settings.tuned is None else hashlib.sha256(
+            json.dumps(settings.tuned, sort_keys=True).encode()).hexdigest(),
+    }
+    return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
+
+
+def check_tuned(tuned: dict | None, source: str = "parameter file") -> None:
+    """Refuse a parameter file whose ``Q_diag``, ``R_diag`` or ``P0_diag`` holds a value that is
+    not a positive finite number (a negative variance turns every estimate into NaN).
+
+    Raises:
+        ValueError: naming the key, the index and the value.
+    """
+    for key in ("Q_diag", "R_diag", "P0_diag"):
+        values = (tuned or {}).get(key)
+        if values is None:
+            continue
+        for i, v in enumerate(values):
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf
+            if not ok:
+                raise ValueError(f"{source}: {key}[{i}] = {v!r} is not a positive finite variance")
+
+
+def input_fingerprint(path: str | os.PathLike) -> dict[str, str]:
+    """The input's size and modification time (ns), as strings."""
+    st = os.stat(path)
+    return {"input_size": str(st.st_size), "input_mtime_ns": str(st.st_mtime_ns)}
+
+
+def plan_outputs(logs: Sequence[str | os.PathLike], out: str | os.PathLike) -> list[tuple[Path, Path]]:
+    """``[(log, output)]``: with one log and ``out`` ending in ``.mcap``, ``out`` itself; else
+    ``out/<log file name>``. The same log given twice is kept once.
+
+    Raises:
+        ValueError: several logs would share one output file, or an output would replace one
+            of the inputs.
+    """
+    out = Path(out)
+    seen: dict[Path, Path] = {}
+    pairs = []
+    for log in map(Path, logs):
+        key = log.resolve()
+        if key in seen:
+            continue
+        target = out if (len(logs) == 1 and out.suffix == ".mcap") else out / log.name
+        seen[key] = target
+        pairs.append((log, target))
+    by_target: dict[Path, list[Path]] = {}
+    for log, target in pairs:
+        by_target.setdefault(target.resolve(), []).append(log)
+    clash = {t: ls for t, ls in by_target.items() if len(ls) > 1}
+    if clash:
+        t, ls = next(iter(clash.items()))
+        raise ValueError(f"{len(ls)} logs would be written to the same output {t}: "
+                         f"{', '.join(map(str, ls))} (give logs with distinct file names, or "
+                         f"filter them into different folders)")
+    inputs = set(seen)
+    for _log, target in pairs:
+        if target.resolve() in inputs:
+            raise ValueError(f"the output {target} would replace an input log; choose another "
+                             "--out folder")
+    return pairs
+
+
+def output_state(target: Path, fingerprint: dict[str, str]) -> tuple[bool, str]:
+    """``(up_to_date, health)`` of an existing output: complete (an MCAP summary, as many
+    ``/estimate`` messages as its recorded steps) with the same fingerprint. ``health`` is the
+    recorded ``jaxest.health`` status ("ok" / "diverged")."""
+    if not target.is_file():
+        return False, ""
+    try:
+        from mcap.reader import make_reader
+
+        with open(target, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                return False, ""
+            meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    except Exception:  # noqa: BLE001  (any unreadable file is simply not up to date)
+        return False, ""
+    est = meta.get("jaxest.estimate", {})
+    if any(est.get(k) != v for k, v in fingerprint.items()):
+        return False, ""
+    counts = summary.statistics.channel_message_counts
+    n = sum(counts.get(cid, 0) for cid, ch in summary.channels.items() if ch.topic == "/estimate")
+    if str(n) != est.get("steps") or n == 0:
+        return False, ""
+    return True, meta.get("jaxest.health", {}).get("status", "")
+
+
+def run_batch(
+    logs: Sequence[str | os.PathLike],
+    out: str | os.PathLike,
+    settings: Settings,
+    *,
+    overwrite: bool = False,
+    report: str | os.PathLike | None = None,
+    echo: Callable[[str], None] = print,
+    warn: Callable[[str], None] | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> list[Outcome]:
+    """Filter ``logs`` into ``out`` (see the module docstring) and return one
+    :class:`Outcome` per log, in input order. ``echo`` gets one line per log as it finishes,
+    ``warn`` the reader's warnings, ``progress(what, done, total)`` chunk progress. With
+    ``report``, a JSON report of every outcome so far is written (atomically) after every
+    batch, so it is current even when the run is interrupted.
+
+    Raises:
+        ValueError: outputs that would collide or replace inputs (before anything runs).
+    """
+    warn = warn or echo
+    pairs = plan_outputs(logs, out)
+    fp_settings = settings_fingerprint(settings)
+    outcomes: dict[Path, Outcome] = {}
+    started = time.time()
+    model_kms = settings.config.model == "KMS"
+
+    def finish(o: Outcome, log: Path, more: Sequence[str] = ()) -> None:
+        outcomes[log] = o
+        echo(_line(o))
+        for line in more:
+            echo(line)
+
+    pending: dict[str, list] = {}  # preset source -> [(log path, target, Log, steps, params, fp)]
+    todo = []
+    for log, target in pairs:
+        try:
+            fp = {**input_fingerprint(log), "settings_sha256": fp_settings}
+        except OSError as exc:
+            finish(Outcome(str(log), str(target), "refused", f"{log}: {exc.strerror or exc}",
+                           "", 0), log)
+            continue
+        if not overwrite:
+            fresh, health = output_state(target, fp)
+            if fresh:
+                finish(Outcome(str(log), str(target), "up to date",
+                               "output complete, same input and settings", health, 0), log)
+                continue
+        todo.append((log, target, fp))
+    pad_to = settings.batch_size if len(todo) > settings.batch_size else None
+
+    def flush(source: str) -> None:
+        group = pending.pop(source, [])
+        if not group:
+            return
+        _filter_group(group, source, settings, pad_to=pad_to, progress=progress, finish=finish)
+        if report is not None:
+            write_report(report, pairs, outcomes, settings, started)
+
+    while todo:
+        log, target, fp = todo.pop(0)
+        try:
+            lg = io.read_log(log, require_ft=model_kms)
+        except (io.LogFormatError, OSError) as exc:
+            finish(Outcome(str(log), str(target), "refused", str(exc), "", 0), log)
+            continue
+        except Exception as exc:  # noqa: BLE001  (a reader bug must not stop the batch)
+            finish(Outcome(str(log), str(target), "failed",
+                           f"{log}: error while reading ({type(exc).__name__}: {exc})", "", 0),
+                   log)
+            continue
+        for w in lg.warnings:
+            if not model_kms and w.startswith("/ft/"):
+                continue  # the contact model does not use the force sensors
+            warn(f"warning: {log.name}: {w}")
+        try:
+            source = pipeline.source_preset(lg, settings.preset)
+            steps = pipeline.steps_from_log(lg, settings.config, settings.max_hold)
+            params = pipeline.params_from_log(lg, source, settings.config, settings.tuned)
+        except Exception as exc:  # noqa: BLE001
+            finish(Outcome(str(log), str(target), "failed",
+                           f"{log}: error while preparing the filter input "
+                           f"({type(exc).__name__}: {exc})", "", 0), log)
+            continue
+        pending.setdefault(source, []).append((log, target, lg, steps, params, fp))
+        if len(pending[source]) >= settings.batch_size:
+            flush(source)
+    for source in list(pending):
+        flush(source)
+    if report is not None:
+        write_report(report, pairs, outcomes, settings, started)
+    return [outcomes[log] for log, _t in pairs]
+
+
+def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int | None,
+                  progress, finish) -> None:
+    """Filter one batch of prepared logs of one preset and write each output. ``pad_to``: pad
+    a shorter batch with copies of its last log (their results are dropped), so that every
+    batch of a long run reuses one compiled program."""
+    noise = pipeline.noise_for(source, settings.config, settings.tuned)
+    steps = [g[3] for g in group]
+    params = [g[4] for g in group]
+    pad = max(0, (pad_to or 0) - len(group))
+    steps_b, params_b = steps + steps[-1:] * pad, params + params[-1:] * pad
+
+    def report_progress(d: int, n: int) -> None:
+        if progress is not None:
+            progress(f"filtering {len(group)} log(s), preset {source}", d, n)
+
+    try:
+        ests = pipeline.estimate_steps(
+            steps_b, params_b, noise, settings.config, chunk=settings.chunk,
+            smooth=settings.smooth, progress=report_progress,
+            health_config=settings.health)[: len(group)]
+    except Exception as exc:  # noqa: BLE001
+        if len(group) == 1:
+            log, target = group[0][0], group[0][1]
+            finish(Outcome(str(log), str(target), "failed",
+                           f"{log}: error while filtering ({type(exc).__name__}: {exc})", "", 0),
+                   log)
+            return
+        for g in group:  # find the log that fails: one at a time
+            _filter_group([g], source, settings, pad_to=pad_to, progress=progress, finish=finish)
+        return
+    for (log, target, lg, st, _pr, fp), est in zip(group, ests):
+        meta = {**fp, "steps": str(len(est.mean)), "format": FORMAT}
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            pipeline.write_outputs(target, lg, est, metadata=meta)
+        except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
+            finish(Outcome(str(log), str(target), "failed",
+                           f"{target}: cannot write the output ({type(exc).__name__}: {exc})",
+                           "", 0), log)
+            continue
+        text = pipeline.health_text(est, lg)
+        diverged = int(est.health_summary.flags) != 0
+        more = [f"  preset {source}, Newton max {int(est.iterations.max())} it, converged "
+                f"{100 * float(np.mean(est.converged)):.1f} %, resets {int(est.reset.sum())}, "
+                f"loglik {float(np.nansum(est.log_likelihood)):.1f}"]
+        try:
+            errs = pipeline.truth_errors(est, st, lg)
+        except Exception:  # noqa: BLE001  (an evaluation extra; never fails the log)
+            errs = None
+        if errs is not None:
+            more.append(f"  RMSE vs truth, filter : {_fmt_errors(errs.filter)}")
+            more.append(f"  RMSE vs truth, IMU only: {_fmt_errors(errs.imu)}")
+        finish(Outcome(str(log), str(target), "diverged" if diverged else "done", text,
+                       "diverged" if diverged else "ok", len(est.mean),
+                       int(lg.skipped.get("/imu", 0)), int(lg.implausible.get("/imu", 0))), log,
+               more)
+
+
+def _fmt_errors(errs: dict) -> str:
+    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
+    return "  ".join(f"{k}={errs[k]:.2e}" for k in keys)
+
+
+def _line(o: Outcome) -> str:
+    name = Path(o.log).name
+    if o.status in ("refused", "failed"):
+        return f"{name}: {o.status.upper()}: {o.reason}"
+    if o.status == "up to date":
+        return f"{name}: up to date, skipped ({o.health or 'health unknown'}) -> {o.output}"
+    return (f"{name}: {o.steps} steps, IMU samples skipped {o.skipped_samples} non-finite + "
+            f"{o.implausible_samples} implausible, health {o.reason} -> {o.output}")
+
+
+def counts(outcomes: Sequence[Outcome]) -> dict[str, int]:
+    """Logs per status, and ``"diverged outputs"`` (written now or earlier)."""
+    c = {s: 0 for s in STATUSES}
+    for o in outcomes:
+        c[o.status] += 1
+    c["diverged outputs"] = sum(o.health == "diverged" for o in outcomes)
+    return c
+
+
+def summary_lines(outcomes: Sequence[Outcome], seconds: float) -> list[str]:
+    """The end-of-run summary: counts, then every refused, failed and diverged log."""
+    c = counts(outcomes)
+    lines = [f"summary: {len(outcomes)} logs in {seconds:.1f} s: {c['done']} done, "
+             f"{c['diverged']} diverged, {c['up to date']} up to date (skipped), "
+             f"{c['refused']} refused, {c['failed']} failed"]
+    for o in outcomes:
+        if o.status in ("refused", "failed"):
+            lines.append(f"  {o.status}: {o.reason}")
+        elif o.health == "diverged":
+            lines.append(f"  diverged: {Path(o.log).name}: {o.reason}")
+    return lines
+
+
+def write_report(path: str | os.PathLike, pairs, outcomes: dict, settings: Settings,
+                 started: float) -> None:
+    """The JSON report (atomically): settings fingerprint, counts, and every log's outcome
+    (logs not reached yet have status "pending")."""
+    rows = []
+    for log, target in pairs:
+        o = outcomes.get(log)
+        rows.append(o._asdict() if o is not None else
+                    {"log": str(log), "output": str(target), "status": "pending"})
+    done = [o for o in outcomes.values()]
+    data = {"format": "jaxest.batch-report/1", "settings_sha256": settings_fingerprint(settings),
+            "started": started, "updated": time.time(), "counts": counts(done), "logs": rows}
+    with io.atomic_path(path) as tmp, open(tmp, "w") as f:
+        json.dump(data, f, indent=1)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def exit_code(outcomes: Sequence[Outcome]) -> int:
+    """4 if a log failed (not its input's fault), else 3 if an input was refused, else 1 if an
+    output is flagged diverged, else 0."""
+    c = counts(outcomes)
+    if c["failed"]:
+        return 4
+    if c["refused"]:
+        return 3
+    if c["diverged outputs"]:
+        return 1
+    return 0

@@ -1,0 +1,218 @@
+"""Batch reliability of ``jaxest filter``: per-log failures, health flags in the output,
+resume without redoing finished logs, atomic outputs when interrupted, exit codes.
+
+Every run here uses explicit Euler, chunks of 256 steps and batches of 2 logs, so that all of
+them share one compiled filter program (about 20 s of compilation for the module).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from typer.testing import CliRunner
+
+from jaxest import batch, io, pipeline
+from jaxest.biped import estimator as E
+from jaxest.cli import app
+from jaxest.core import health as H
+from jaxest.core.theta import ThetaConfig
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+FAST = ["--theta", "0", "--chunk", "256", "--batch-size", "2"]
+runner = CliRunner()
+
+
+def _cut(log: io.Log, T: int, **replace) -> dict:
+    d = {k: (v[:T] if isinstance(v, np.ndarray) and v.shape[:1] == log.t.shape else v)
+         for k, v in log._asdict().items()}
+    d["truth"] = {k: v[:T] for k, v in log.truth._asdict().items()}
+    d.update(replace)
+    return d
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """walk (500 steps), curve (400), a walk with saturated IMU samples, a walk whose plan
+    makes the filter's innovations explode (finite values, within PLAN_LIMITS), a file that is
+    not MCAP and a truncated log."""
+    folder = tmp_path_factory.mktemp("logs")
+    walk, curve = io.read_log(DATA / "walk.mcap"), io.read_log(DATA / "curve.mcap")
+    paths = {}
+    for name, src, T, extra in (("walk", walk, 500, {}), ("curve", curve, 400, {})):
+        paths[name] = folder / f"{name}.mcap"
+        io.write_log(paths[name], _cut(src, T, **extra), robot=src.robot, source="sim")
+    acc = walk.imu_linear_acceleration[:500].copy()
+    acc[np.flatnonzero(walk.imu_mask[:500])[40:60], 2] = 156.9  # a 16 g accelerometer, saturated
+    paths["saturated"] = folder / "saturated.mcap"
+    io.write_log(paths["saturated"], _cut(walk, 500, imu_linear_acceleration=acc), source="sim")
+    tilt = walk.torso_tilt_acceleration[:500].copy()
+    tilt[200:205] = 9.0e3
+    paths["wild"] = folder / "wild.mcap"
+    io.write_log(paths["wild"], _cut(walk, 500, torso_tilt_acceleration=tilt), source="sim")
+    paths["broken"] = folder / "broken.mcap"
+    paths["broken"].write_bytes(b"this is not an MCAP file")
+    paths["truncated"] = folder / "truncated.mcap"
+    paths["truncated"].write_bytes(paths["curve"].read_bytes()[:-5000])
+    return paths
+
+
+def _meta(path: Path) -> dict:
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+
+
+def _stale_temporaries(folder: Path) -> list[str]:
+    return [p.name for p in folder.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_a_bad_log_is_reported_and_the_rest_are_filtered(logs, tmp_path):
+    out = tmp_path / "out"
+    report = tmp_path / "report.json"
+    order = ["walk", "broken", "saturated", "truncated", "wild", "curve"]
+    r = runner.invoke(app, ["filter", *(str(logs[k]) for k in order), "-o", str(out),
+                            "--report", str(report), *FAST])
+    assert r.exit_code == 3, r.output  # refused inputs outrank the diverged output (1)
+    text = r.output
+    assert f"broken.mcap: REFUSED: {logs['broken']}: not an MCAP file" in text
+    assert "truncated.mcap: REFUSED: " in text and "truncated" in text.split("truncated.mcap: REFUSED")[1]
+    assert ("summary: 6 logs in" in text and "3 done, 1 diverged, 0 up to date (skipped), "
+            "2 refused, 0 failed" in text), text
+    # the saturated samples were skipped and counted, with a warning naming time and field
+    assert "saturated.mcap: 500 steps, IMU samples skipped 0 non-finite + 20 implausible" in text
+    assert "warning: saturated.mcap: /imu: 20 implausible samples skipped" in text
+    assert "field 'linear_acceleration': value [" in text
+    for k in ("walk", "saturated", "wild", "curve"):
+        est = pipeline.read_topics(out / f"{k}.mcap", ["/estimate"])["/estimate"]
+        assert est["x_V"].shape[0] == io.read_log(logs[k]).t.shape[0]
+    assert not (out / "broken.mcap").exists() and not (out / "truncated.mcap").exists()
+    assert _stale_temporaries(out) == []
+
+    # health: the wild log is flagged in the summary, the metadata and per step
+    assert "  diverged: wild.mcap: DIVERGED: innovations far outside their covariance from step" in text
+    assert "saturated.mcap: 500 steps" in text and "health ok" in text.split("saturated.mcap: 500")[1]
+    wild = _meta(out / "wild.mcap")["jaxest.health"]
+    assert wild["status"] == "diverged" and int(wild["flags"]) == H.NIS_HIGH
+    assert 200 <= int(wild["first_nis_high"]) < 210
+    fh = pipeline.read_topics(out / "wild.mcap", ["/filter_health"])["/filter_health"]
+    flags = fh["health_flags"].astype(int)
+    assert (flags[int(wild["first_nis_high"])] & H.NIS_HIGH) and not flags[:200].any()
+    assert np.nanmax(fh["nis_window_ratio"]) > 10.0
+    assert _meta(out / "walk.mcap")["jaxest.health"]["status"] == "ok"
+
+    rep = json.loads(report.read_text())
+    status = {Path(o["log"]).name: o["status"] for o in rep["logs"]}
+    assert status == {"walk.mcap": "done", "broken.mcap": "refused", "saturated.mcap": "done",
+                      "truncated.mcap": "refused", "wild.mcap": "diverged", "curve.mcap": "done"}
+    assert rep["counts"]["refused"] == 2 and rep["counts"]["diverged outputs"] == 1
+
+
+def test_resume_skips_finished_logs_and_redoes_changed_ones(logs, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    two = [str(logs["walk"]), str(logs["curve"])]
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST])
+    assert r.exit_code == 0, r.output
+    first = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST])
+    assert r.exit_code == 0 and r.output.count("up to date, skipped (ok)") == 2, r.output
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == first
+    # a setting that changes the result, or --overwrite, redoes the logs
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST, "--preset", "REAL"])
+    assert r.exit_code == 0 and "2 done" in r.output and "up to date, skipped" not in r.output
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST, "--preset", "REAL",
+                            "--overwrite"])
+    assert "2 done" in r.output, r.output
+    # a changed input (new modification time) is redone; an output cut short is redone
+    os.utime(logs["curve"])
+    (out / "walk.mcap").write_bytes((out / "walk.mcap").read_bytes()[:-100])
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST, "--preset", "REAL"])
+    assert "2 done" in r.output, r.output
+
+
+def test_an_interrupted_batch_leaves_complete_outputs_and_resumes(logs, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    three = [str(logs[k]) for k in ("walk", "curve", "wild")]
+    real_write = pipeline.write_outputs
+    written = []
+
+    def write_then_interrupt(path, log, est, metadata=None):
+        if written:  # the second output: interrupted in the middle of writing it
+            with io.atomic_path(path) as tmp:
+                Path(tmp).write_bytes(b"half a file")
+                raise KeyboardInterrupt
+        written.append(path)
+        real_write(path, log, est, metadata)
+
+    monkeypatch.setattr(pipeline, "write_outputs", write_then_interrupt)
+    r = runner.invoke(app, ["filter", *three, "-o", str(out), *FAST])
+    assert r.exit_code == 130, r.output
+    assert "interrupted" in r.output and "rerun the same command to resume" in r.output
+    assert sorted(p.name for p in out.iterdir()) == ["walk.mcap"]  # no partial file at all
+    monkeypatch.setattr(pipeline, "write_outputs", real_write)
+    r = runner.invoke(app, ["filter", *three, "-o", str(out), *FAST])
+    assert "walk.mcap: up to date, skipped (ok)" in r.output, r.output
+    assert "1 done, 1 diverged, 1 up to date" in r.output
+    assert r.exit_code == 1  # the wild log's output is flagged
+
+
+def test_a_failed_write_is_reported_with_exit_4(logs, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    real_write = pipeline.write_outputs
+
+    def full_disk(path, log, est, metadata=None):
+        if Path(path).name == "curve.mcap":
+            raise OSError(28, "No space left on device")
+        real_write(path, log, est, metadata)
+
+    monkeypatch.setattr(pipeline, "write_outputs", full_disk)
+    r = runner.invoke(app, ["filter", str(logs["walk"]), str(logs["curve"]), "-o", str(out),
+                            *FAST])
+    assert r.exit_code == 4, r.output
+    assert "curve.mcap: FAILED: " in r.output and "No space left on device" in r.output
+    assert (out / "walk.mcap").exists() and not (out / "curve.mcap").exists()
+
+
+def test_outputs_that_collide_or_replace_inputs_are_a_usage_error(logs, tmp_path):
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    twin = other / "walk.mcap"
+    twin.write_bytes(logs["walk"].read_bytes())
+    r = runner.invoke(app, ["filter", str(logs["walk"]), str(twin), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "would be written to the same output" in r.output
+    r = runner.invoke(app, ["filter", str(logs["walk"]), str(logs["curve"]),
+                            "-o", str(logs["walk"].parent)])
+    assert r.exit_code == 2 and "would replace an input log" in r.output
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"version": 1, "Q_diag": [-1.0] * 12, "R_diag": [1.0] * 12}))
+    r = runner.invoke(app, ["filter", str(logs["walk"]), "-o", str(tmp_path / "x.mcap"),
+                            "--params", str(bad)])
+    assert r.exit_code == 2 and "Q_diag[0] = -1.0 is not a positive finite variance" in r.output
+
+
+def test_a_non_finite_estimate_is_never_written_silently(logs, tmp_path):
+    """A negative process noise (through the Python API, which does not screen it) turns the
+    estimate into NaN: the output holds nulls, and every such step carries the flag."""
+    config = E.EstimatorConfig(theta=ThetaConfig(theta=0.0, solver="newton", tol=1e-9,
+                                                 max_iter=20))
+    lgs = [io.read_log(logs["walk"]), io.read_log(logs["curve"])]
+    noise = pipeline.noise_for("SIM", config)
+    noise = noise._replace(Q=-noise.Q)
+    ests = pipeline.estimate_steps(
+        [pipeline.steps_from_log(lg, config) for lg in lgs],
+        [pipeline.params_from_log(lg, "SIM", config) for lg in lgs], noise, config, chunk=256)
+    out = tmp_path / "nan.mcap"
+    pipeline.write_outputs(out, lgs[0], ests[0])
+    topics = pipeline.read_topics(out, ["/estimate", "/filter_health"])
+    x = topics["/estimate"]["x_V"]
+    flags = topics["/filter_health"]["health_flags"].astype(int)
+    nonfinite = ~np.isfinite(x).all(axis=1)
+    assert nonfinite.any()
+    assert ((flags[nonfinite] & H.NONFINITE) != 0).all()
+    meta = _meta(out)["jaxest.health"]
+    assert meta["status"] == "diverged" and int(meta["first_nonfinite"]) == int(np.argmax(nonfinite))
+    assert meta["description"].startswith("DIVERGED: non-finite state from step")
+    assert batch.exit_code([batch.Outcome("a", "b", "diverged", "", "diverged", 1)]) == 1
