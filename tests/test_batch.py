@@ -216,3 +216,27 @@ def test_a_non_finite_estimate_is_never_written_silently(logs, tmp_path):
     assert meta["status"] == "diverged" and int(meta["first_nonfinite"]) == int(np.argmax(nonfinite))
     assert meta["description"].startswith("DIVERGED: non-finite state from step")
     assert batch.exit_code([batch.Outcome("a", "b", "diverged", "", "diverged", 1)]) == 1
+
+
+def test_reset_option_also_restarts_a_diverged_filter(logs):
+    """With --reset, the estimator's reset hook (COM height implausible, the thesis's proposal)
+    also fires on a posterior that is non-finite or has an indefinite covariance."""
+    import jax
+    import jax.numpy as jnp
+
+    config = E.EstimatorConfig(reset=True)
+    model = pipeline._model(config)
+    assert pipeline._model(config) is model  # cached: one compilation per configuration
+    lg = io.read_log(logs["walk"])
+    steps = pipeline.steps_from_log(lg, config)
+    row = jax.tree_util.tree_map(lambda a: a[10], steps)
+    params = pipeline.params_from_log(lg, "SIM", config)
+    good = E.initial_belief(params, steps)
+    _, flag = model.reset(params, good, row)
+    assert not bool(flag)
+    for broken in (good._replace(cov=good.cov.at[3, 3].set(jnp.nan)),
+                   good._replace(cov=good.cov.at[0, 0].set(-1.0))):
+        new, flag = model.reset(params, broken, row)
+        assert bool(flag) and int(H.covariance_flags(new.mean, new.cov)) == 0
+        np.testing.assert_array_equal(new.cov, params.P0)
+    assert E.make_model(E.EstimatorConfig()).reset is None
