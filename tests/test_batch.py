@@ -240,3 +240,29 @@ def test_reset_option_also_restarts_a_diverged_filter(logs):
         assert bool(flag) and int(H.covariance_flags(new.mean, new.cov)) == 0
         np.testing.assert_array_equal(new.cov, params.P0)
     assert E.make_model(E.EstimatorConfig()).reset is None
+
+
+def test_late_imu_start_and_dropouts(logs):
+    """An IMU that starts 3 steps after the plan seeds the prior with its first sample (it
+    gave an all-NaN estimate); in a dropout the held sample is used for 0.1 s only."""
+    config = E.EstimatorConfig(theta=ThetaConfig(theta=0.0, solver="newton", tol=1e-9,
+                                                 max_iter=20))
+    walk, curve = io.read_log(logs["walk"]), io.read_log(logs["curve"])
+    late = walk.imu_mask.copy()
+    late[:3] = False
+    gap = walk.imu_mask.copy()
+    gap[100:300] = False  # 0.4 s without IMU
+    lgs = [walk._replace(imu_mask=late), curve]
+    steps = [pipeline.steps_from_log(lg, config) for lg in lgs]
+    ests = pipeline.estimate_steps(steps, [pipeline.params_from_log(lg, "SIM", config)
+                                           for lg in lgs], pipeline.noise_for("SIM", config),
+                                   config, chunk=256)
+    assert np.isfinite(ests[0].mean).all() and int(ests[0].health_summary.flags) == 0
+    rows = np.asarray(pipeline.steps_from_log(walk._replace(imu_mask=gap), config).mask[:, 0])
+    last = np.flatnonzero(gap[:100])[-1]  # the last sample before the gap
+    held = np.flatnonzero(rows[last:300]) + last
+    assert held.max() in (last + 49, last + 50)  # 0.1 s at 2 ms a step, then predictions
+    assert rows[300:].any()
+    thesis = np.asarray(pipeline.steps_from_log(walk._replace(imu_mask=gap), config,
+                                                max_hold=None).mask[:, 0])
+    assert thesis[last:300].all()
