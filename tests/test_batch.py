@@ -266,3 +266,21 @@ def test_late_imu_start_and_dropouts(logs):
     thesis = np.asarray(pipeline.steps_from_log(walk._replace(imu_mask=gap), config,
                                                 max_hold=None).mask[:, 0])
     assert thesis[last:300].all()
+
+
+def test_a_reader_bug_fails_one_log_and_a_repeated_log_runs_once(logs, tmp_path, monkeypatch):
+    real_read = io.read_log
+
+    def buggy(path, *a, **k):
+        if Path(path).name == "curve.mcap":
+            raise RuntimeError("a bug")
+        return real_read(path, *a, **k)
+
+    monkeypatch.setattr(io, "read_log", buggy)
+    out = tmp_path / "out"
+    r = runner.invoke(app, ["filter", str(logs["walk"]), str(logs["curve"]), str(logs["wild"]),
+                            str(logs["walk"]), "-o", str(out), *FAST])
+    assert r.exit_code == 4, r.output  # a failure outranks the diverged output (1)
+    assert "curve.mcap: FAILED: " in r.output and "(RuntimeError: a bug)" in r.output
+    assert "summary: 3 logs in" in r.output and "1 done, 1 diverged" in r.output  # walk once
+    assert sorted(p.name for p in out.iterdir()) == ["walk.mcap", "wild.mcap"]
