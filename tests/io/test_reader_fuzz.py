@@ -179,9 +179,9 @@ def test_deleted_byte_ranges(which, pos, n):
 
 
 @pytest.mark.parametrize("field_bytes", [b"\xff" * 8, b"\x00\x00\x00\x00\x00\x00\x00\x40"])
-def test_huge_uncompressed_size_field_is_refused_without_allocating(field_bytes):
-    """A chunk whose 'uncompressed size' field claims petabytes is refused up front (no
-    attempt to allocate the buffer)."""
+def test_huge_uncompressed_size_field_is_refused(field_bytes):
+    """A chunk whose 'uncompressed size' field claims exabytes is refused (the decompressors
+    size their buffer by the compressed frame, not by the field)."""
     for which in ("zstd", "lz4"):
         b = bytearray(VALID[which])
         s, _e = next(r for r in records(bytes(b)) if b[r[0]] == 0x06)  # the first chunk
