@@ -1,0 +1,163 @@
+"""The EKF for a batch of logs with the batch as the innermost, vectorised axis ("lanes").
+
+``jax.vmap(filter)`` keeps every log's n x n matrices contiguous: each matrix product of a
+step becomes a batched ``dot_general`` of B tiny products, and each Cholesky factorisation a
+loop of B LAPACK calls. On CPU that is dominated by per-call overhead, so batching 256 logs
+gained only about 3x over one log. Here every array of a step carries the batch as its last
+axis (mean (n, B), covariance (n, n, B)) and the matrix algebra is written as broadcast
+products and sums over that layout, with the m x m Cholesky factorisation and the triangular
+solves unrolled over the (static) measurement dimension. Every operation of a step is then
+one fused, SIMD-vectorised loop over the B logs, and the per-step overhead is paid once for
+the whole batch instead of once per log and matrix.
+
+The mathematics is exactly :func:`jaxest.core.filter`'s (Joseph-form update, symmetrised
+covariances, masks that make an unobserved component contribute nothing, the model's reset
+and prepare hooks); only the order of floating-point operations differs, so results agree
+with ``jax.vmap(filter)`` to rounding (about 1e-12 relative on the tests). The model's
+functions are the ordinary per-log ones: they are mapped over the lanes with ``jax.vmap``
+(``in_axes=-1``), their Jacobians still come from ``jax.jacfwd``.
+
+Use :func:`lane_filter` instead of :func:`jaxest.core.batch_filter` when B is large (tens of
+logs and more); it takes and returns the same batch-leading layout, and composes with
+``jit``, ``grad`` and :mod:`jaxest.core.sharding`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxest.core import smallmat as sm
+from jaxest.core.model import StateSpaceModel, observation_and_jacobians, transition_and_jacobians
+from jaxest.core.types import Array, FilterResult, Gaussian, Noise, PyTree, StepOutput, Steps
+
+# --------------------------------------------------------------------------- filter
+def _lanes(fn, in_axes):
+    """``fn`` mapped over the last axis of its mapped arguments, outputs lane-last."""
+    return jax.vmap(fn, in_axes=in_axes, out_axes=-1)
+
+
+def _lane_step(model: StateSpaceModel, params: PyTree, p_ax, noise: Noise, belief, row: Steps):
+    """One filter step on all lanes: belief mean (n, B), cov (n, n, B); row leaves (..., B)."""
+    x, P = belief
+    n, B = x.shape
+    nw, nv = noise.Q.shape[-1], noise.R.shape[-1]
+
+    was_reset = jnp.zeros((B,), bool)
+    if model.reset is not None:
+        new, was_reset = _lanes(
+            lambda p, m_, c_, r_: model.reset(p, Gaussian(m_, c_), r_), (p_ax, -1, -1, -1)
+        )(params, x, P, row)
+        x = jnp.where(was_reset, new.mean, x)
+        P = jnp.where(was_reset, new.cov, P)
+
+    x_pred, A, W, aux = _lanes(
+        lambda p, x_, u_, t_, dt_: transition_and_jacobians(model, p, x_, u_, t_, dt_, nw),
+        (p_ax, -1, -1, -1, -1),
+    )(params, x, row.u, row.t - row.dt, row.dt)
+    Q = noise.Q[..., None] if W is None else sm.mm(sm.mm(W, noise.Q[..., None]), sm.tr(W))
+    P_pred = sm.predict_cov(A, P, Q)
+
+    if model.prepare_update is not None:
+        row = _lanes(lambda p, a, b, r: model.prepare_update(p, a, b, r), (p_ax, -1, -1, -1))(
+            params, x, x_pred, row
+        )
+    z_hat, Z, V = _lanes(
+        lambda p, x_, u_, t_: observation_and_jacobians(model, p, x_, u_, t_, nv),
+        (p_ax, -1, -1, -1),
+    )(params, x_pred, row.u, row.t)
+    R = noise.R[..., None] if V is None else sm.mm(sm.mm(V, noise.R[..., None]), sm.tr(V))
+    obs = jnp.logical_and(jnp.asarray(row.mask, bool), jnp.isfinite(row.z))  # (m, B)
+    e, Z, R = sm.masked_measurement(row.z, z_hat, Z, R, obs)
+    nobs = jnp.sum(obs, axis=0)
+    x_post, P_post, S, ll = sm.joseph_update(x_pred, P_pred, e, Z, R, nobs)
+
+    A = jnp.where(was_reset, 0.0, A)
+    out = StepOutput(Gaussian(x_pred, P_pred), A, e, S, ll, nobs, aux, was_reset)
+    return (x_post, P_post), (Gaussian(x_post, P_post), out)
+
+
+def _to_lanes(tree: PyTree, axis: int) -> PyTree:
+    return jax.tree_util.tree_map(lambda a: jnp.moveaxis(jnp.asarray(a), axis, -1), tree)
+
+
+def _lane_filter_block(
+    model: StateSpaceModel,
+    params: PyTree,
+    noise: Noise,
+    init: Gaussian,
+    steps: Steps,
+    params_batched: bool,
+) -> FilterResult:
+    """One lane block: every log of the block in one lane (see :func:`lane_filter`)."""
+    p_ax = -1 if params_batched else None
+    lp = _to_lanes(params, 0) if params_batched else params
+    x0 = jnp.moveaxis(init.mean, 0, -1)  # (n, B)
+    P0 = jnp.moveaxis(init.cov, 0, -1)  # (n, n, B)
+    # (B, T, ...) -> (T, ..., B): the scan runs over T, every leaf keeps the batch last
+    xs = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), steps)
+
+    def body(carry, row):
+        return _lane_step(model, lp, p_ax, noise, carry, row)
+
+    _, (filtered, out) = jax.lax.scan(body, (x0, P0), xs)
+    # (T, ..., B) -> (B, T, ...)
+    back = lambda a: jnp.moveaxis(a, -1, 0)  # noqa: E731
+    filtered, out = jax.tree_util.tree_map(back, (filtered, out))
+    return FilterResult(
+        filtered=filtered,
+        predicted=out.predicted,
+        transition_jacobian=out.transition_jacobian,
+        innovation=out.innovation,
+        innovation_cov=out.innovation_cov,
+        log_likelihood=out.log_likelihood,
+        num_observed=out.num_observed,
+        aux=out.aux,
+        reset=out.reset,
+    )
+
+
+def lane_filter(
+    model: StateSpaceModel,
+    params: PyTree,
+    noise: Noise,
+    init: Gaussian,
+    steps: Steps,
+    *,
+    params_batched: bool = False,
+    width: int = 32,
+) -> FilterResult:
+    """:func:`jaxest.core.batch_filter` computed with the batch as the innermost axis.
+
+    init: Gaussian with mean (B, n), cov (B, n, n). steps: :class:`Steps` with leading axes
+    (B, T) on every leaf. params: shared PyTree, or with a leading axis B on every leaf when
+    ``params_batched``. noise: shared Q (nw, nw), R (nv, nv).
+    width: logs per lane block (static). The batch is cut into blocks of ``width`` logs
+    (the last one padded by repeating a log), and the blocks run one after the other, each
+    over the whole log: a block's working set stays in cache. 16 to 64 is best on CPU.
+    Returns the :class:`FilterResult` of ``jax.vmap(filter)``: leading axes (B, T). Under
+    ``jit`` only the outputs that are used are computed (e.g. ``total_log_likelihood``).
+    """
+    B = init.mean.shape[0]
+    w = max(1, min(int(width), B))
+    nb = -(-B // w)
+    pad = nb * w - B
+    idx = jnp.concatenate([jnp.arange(B), jnp.full((pad,), B - 1)]) if pad else None
+
+    def blocks(tree):
+        def f(a):
+            a = jnp.asarray(a)
+            a = a if idx is None else a[idx]
+            return a.reshape((nb, w) + a.shape[1:])
+        return jax.tree_util.tree_map(f, tree)
+
+    bp = blocks(params) if params_batched else params
+    args = (blocks(init), blocks(steps))
+    if params_batched:
+        run = lambda a: _lane_filter_block(model, a[2], noise, a[0], a[1], True)  # noqa: E731
+        args = args + (bp,)
+    else:
+        run = lambda a: _lane_filter_block(model, params, noise, a[0], a[1], False)  # noqa: E731
+    out = jax.lax.map(run, args) if nb > 1 else jax.tree_util.tree_map(
+        lambda a: a[None], run(jax.tree_util.tree_map(lambda a: a[0], args)))
+    return jax.tree_util.tree_map(lambda a: a.reshape((nb * w,) + a.shape[2:])[:B], out)
