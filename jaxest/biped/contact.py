@@ -38,7 +38,6 @@ from __future__ import annotations
 from typing import Any
 
 import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created)
-import jax
 import jax.numpy as jnp
 
 from jaxest.biped.params import ContactParams
@@ -157,20 +156,26 @@ def arctan_series(x: Array, n: Array, *, n_max: int = N_SERIES_MAX) -> Array:
     Args:
         x: any shape. n: last index (scalar, may be a traced float; terms k > n are masked).
         n_max: static number of terms evaluated (k = 0 .. n_max-1); n >= n_max truncates.
-    Returns: array of x's shape. Evaluated by Horner's scheme in t = -y^2 inside a
-    ``lax.fori_loop`` with a static trip count (no powers of negative numbers, finite gradients
-    everywhere, forward and reverse mode).
+    Returns: array of x's shape. The polynomial in t = -y^2 is evaluated by Estrin's scheme
+    over all n_max coefficients at once (those with k > n are exactly 0): log2(n_max) fused
+    vector operations instead of a loop of n_max dependent steps, which is what made the
+    series the most expensive part of the contact law (a loop on CPU, and a long chain under
+    ``jax.jacfwd``). No powers of negative numbers, finite gradients everywhere.
     """
     x = _f64(x)
     y = x / (1.0 + jnp.sqrt(1.0 + x * x))  # C.53
     t = -(y * y)
     n = _f64(n)
-
-    def horner(i: Array, s: Array) -> Array:  # k = n_max-1, ..., 0
-        k = (n_max - 1 - i).astype(jnp.float64)
-        return jnp.where(k <= n, 1.0 / (2.0 * k + 1.0), 0.0) + t * s
-
-    s = jax.lax.fori_loop(0, n_max, horner, jnp.zeros_like(y))  # static trip count: scan
+    size = 1 << max(0, (int(n_max) - 1).bit_length())  # next power of two >= n_max
+    k = jnp.arange(size, dtype=jnp.float64)
+    coef = jnp.where((k <= n) & (k < n_max), 1.0 / (2.0 * k + 1.0), 0.0)  # (size,)
+    terms = jnp.broadcast_to(coef, t.shape + (size,))
+    power = t[..., None]  # t^(2^level)
+    while terms.shape[-1] > 1:  # Estrin: pairs c_even + c_odd * t^(2^level)
+        pairs = terms.reshape(terms.shape[:-1] + (terms.shape[-1] // 2, 2))
+        terms = pairs[..., 0] + pairs[..., 1] * power
+        power = power * power
+    s = terms[..., 0]
     return 2.0 * y * s  # C.54
 
 

@@ -301,8 +301,8 @@ def applied_wrench_kms(
     """
     phi = kin.split_state(x)[0]
     A = kin.rotation_IT(phi, plane)
-    FK, FL = A @ _arr(u.F_K), A @ _arr(u.F_L)
-    MK, ML = A @ _arr(u.M_K), A @ _arr(u.M_L)
+    FK, FL = kin.matvec(A, _arr(u.F_K)), kin.matvec(A, _arr(u.F_L))
+    MK, ML = kin.matvec(A, _arr(u.M_K)), kin.matvec(A, _arr(u.M_L))
     rK, rL = kin.sensor_points(x, u, robot, plane)
     rc = kin.com_position(x, u, plane)
     F_e = gravity_force(robot) + FK + FL + _arr(u.F_ext)
@@ -357,7 +357,7 @@ def virtual_sensor_wrenches(
     FL = F[2] + F[3]
     MK = jnp.cross(r[0] - rK, F[0]) + jnp.cross(r[1] - rK, F[1])
     ML = jnp.cross(r[2] - rL, F[2]) + jnp.cross(r[3] - rL, F[3])
-    return AT @ FK, AT @ MK, AT @ FL, AT @ ML
+    return kin.matvec(AT, FK), kin.matvec(AT, MK), kin.matvec(AT, FL), kin.matvec(AT, ML)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -381,12 +381,12 @@ def h_vector(
     JR = kin.jacobian_rotation(plane)
     th = robot.theta(plane)
     T1 = jnp.stack([-th * u.ddbeta, jnp.zeros_like(th), jnp.zeros_like(th)]).astype(jnp.float64)
-    return T1 + JT.T @ (F_e - robot.m * (A @ d)) + JR.T @ M_e
+    return T1 + kin.matvec(JT.T, F_e - robot.m * kin.matvec(A, d)) + kin.matvec(JR.T, M_e)
 
 
 def _solve(Minv_or_M: Array, h: Array, mass_solve: str) -> Array:
     if mass_solve == "closed":
-        return Minv_or_M @ h
+        return kin.matvec(Minv_or_M, h)
     return jnp.linalg.solve(Minv_or_M, h)
 
 

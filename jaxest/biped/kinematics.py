@@ -47,6 +47,16 @@ Array = Any
 Plane = Literal["V", "S"]
 
 
+def matvec(A: Array, v: Array) -> Array:
+    """A v for (..., 3, 3) and (..., 3), as elementwise products and sums.
+
+    The same arithmetic as ``A @ v``, but XLA fuses it with the elementwise code around it; a
+    ``dot`` is a separate call on CPU, and under ``jax.jacfwd`` every one became a batched
+    product over the tangents. This is the most frequent operation of the state function.
+    """
+    return A[..., 0] * v[..., None, 0] + A[..., 1] * v[..., None, 1] + A[..., 2] * v[..., None, 2]
+
+
 def _check_plane(plane: str) -> None:
     if plane not in ("V", "S"):
         raise ValueError(f"plane must be 'V' or 'S', got {plane!r}")
@@ -157,8 +167,8 @@ def point_in_I(x: Array, r_P: Array, dr_P: Array, plane: Plane) -> tuple[Array, 
     rT, drT = frame_T(x, plane)
     r_P = jnp.asarray(r_P, dtype=jnp.float64)
     dr_P = jnp.asarray(dr_P, dtype=jnp.float64)
-    r = rT + A @ r_P
-    dr = drT + A @ (dr_P + jnp.cross(w, r_P))
+    r = rT + matvec(A, r_P)
+    dr = drT + matvec(A, dr_P + jnp.cross(w, r_P))
     return r, dr
 
 
@@ -189,7 +199,7 @@ def com_acceleration(x: Array, ddq: Array, u: PlaneInput, plane: Plane) -> Array
     dw = axis_vector(ddq[..., 0], plane)
     r, dr, ddr = (jnp.asarray(v, dtype=jnp.float64) for v in (u.r_com, u.dr_com, u.ddr_com))
     rel = ddr + jnp.cross(dw, r) + 2.0 * jnp.cross(w, dr) + jnp.cross(w, jnp.cross(w, r))
-    return frame_T_acceleration(ddq, plane) + A @ rel
+    return frame_T_acceleration(ddq, plane) + matvec(A, rel)
 
 
 def omega_body(x: Array, u: PlaneInput, plane: Plane) -> Array:
@@ -289,7 +299,7 @@ def sensor_points(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) -> 
     rE, _, rF, _ = foot_nodes(x, u, plane)
     ar, al, _, _ = foot_angles(x, u)
     oK, oL = sensor_offsets(robot, plane)
-    return rE + rotation(ar, plane) @ oK, rF + rotation(al, plane) @ oL
+    return rE + matvec(rotation(ar, plane), oK), rF + matvec(rotation(al, plane), oL)
 
 
 def contact_offsets(robot: RobotParams, plane: Plane) -> Array:
@@ -321,13 +331,14 @@ def contact_points(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) ->
     o = contact_offsets(robot, plane)
     Rr, Rl = rotation(ar, plane), rotation(al, plane)
     dRr, dRl = rotation_derivative(ar, plane), rotation_derivative(al, plane)
-    r = jnp.stack([rE + Rr @ o[0], rE + Rr @ o[1], rF + Rl @ o[2], rF + Rl @ o[3]])
+    r = jnp.stack([rE + matvec(Rr, o[0]), rE + matvec(Rr, o[1]),
+                   rF + matvec(Rl, o[2]), rF + matvec(Rl, o[3])])
     dr = jnp.stack(
         [
-            drE + dar * (dRr @ o[0]),
-            drE + dar * (dRr @ o[1]),
-            drF + dal * (dRl @ o[2]),
-            drF + dal * (dRl @ o[3]),
+            drE + dar * matvec(dRr, o[0]),
+            drE + dar * matvec(dRr, o[1]),
+            drF + dal * matvec(dRl, o[2]),
+            drF + dal * matvec(dRl, o[3]),
         ]
     )
     return r, dr

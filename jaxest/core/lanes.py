@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from jaxest.core import smallmat as sm
 from jaxest.core.model import StateSpaceModel, observation_and_jacobians, transition_and_jacobians
-from jaxest.core.types import Array, FilterResult, Gaussian, Noise, PyTree, StepOutput, Steps
+from jaxest.core.types import FilterResult, Gaussian, Noise, PyTree, StepOutput, Steps
 
 # --------------------------------------------------------------------------- filter
 def _lanes(fn, in_axes):

@@ -71,9 +71,22 @@ class ThetaInfo(NamedTuple):
     residual: Array
 
 
+def _blend(theta, f_new, f_old):
+    """theta f(x_{k+1}) + (1 - theta) f(x_k); for implicit Euler (theta = 1, static) the old
+    term, multiplied by exactly 0, is neither evaluated nor differentiated."""
+    if theta == 1.0:
+        return theta * f_new
+    return theta * f_new + (1.0 - theta) * f_old()
+
+
+def _old_rhs(f_t, cfg, params, x, u, t):
+    """f(x_k), or None where implicit Euler does not use it."""
+    return None if cfg.theta == 1.0 else f_t(params, x, u, t)
+
+
 def _residual(f_t, theta, y, params, x, u, t, dt):
     """G(y) of eq. 2.16; zero at the solution."""
-    rhs = theta * f_t(params, y, u, t + dt) + (1.0 - theta) * f_t(params, x, u, t)
+    rhs = _blend(theta, f_t(params, y, u, t + dt), lambda: f_t(params, x, u, t))
     return y - x - dt * rhs
 
 
@@ -85,14 +98,14 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
     if cfg.solver == "fixed_point":
 
         def advance(y):  # eq. 2.18
-            y_new = x + dt * (theta * f_t(params, y, u, t + dt) + (1.0 - theta) * f0)
+            y_new = x + dt * _blend(theta, f_t(params, y, u, t + dt), lambda: f0)
             return y_new, jnp.linalg.norm(y_new - y)
 
     elif cfg.solver == "newton":
         alphas = 0.5 ** jnp.arange(cfg.line_search + 1, dtype=x.dtype)
 
         def G(y_):
-            rhs = theta * f_t(params, y_, u, t + dt) + (1.0 - theta) * f0
+            rhs = _blend(theta, f_t(params, y_, u, t + dt), lambda: f0)
             return y_ - x - dt * rhs
 
         def advance(y):
@@ -120,7 +133,7 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
 
 def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
     """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, iterations, norm)."""
-    f0 = f_t(params, x, u, t)
+    f0 = _old_rhs(f_t, cfg, params, x, u, t)
     advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
 
     def cond(state):
@@ -139,7 +152,7 @@ def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
 
 def _solve_unrolled(f_t, cfg: ThetaConfig, params, x, u, t, dt):
     """Fixed max_iter iterations, freezing the iterate once converged (differentiable)."""
-    f0 = f_t(params, x, u, t)
+    f0 = _old_rhs(f_t, cfg, params, x, u, t)
     advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
 
     def body(state, _):
