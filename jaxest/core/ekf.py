@@ -7,8 +7,9 @@ composes with ``jit``, ``vmap`` (a batch of logs: map over ``init`` and ``steps`
 
 Numerical care: covariances are symmetrised after every prediction and update, the update
 uses the Joseph form ``(I - K Z) P (I - K Z)^T + K R K^T``, and every inverse is a Cholesky
-solve. The matrix algebra of a step is written with :mod:`jaxest.core.smallmat` (broadcast
-products, an unrolled Cholesky factorisation) so that XLA fuses it into a few loops.
+solve. (:mod:`jaxest.core.lanes` runs the same step with the fused small-matrix algebra of
+:mod:`jaxest.core.smallmat`, the batch as the innermost axis; its unrolled Cholesky makes
+reverse-mode programs compile 2-3x slower, so the single-log step here keeps LAPACK.)
 The square-root variant (:mod:`jaxest.core.sqrt`) propagates Cholesky factors instead.
 
 Masks: a component whose mask is False (or whose sample is not finite) contributes nothing:
@@ -23,8 +24,8 @@ import math
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.linalg import cho_solve
 
-from jaxest.core import smallmat as sm
 from jaxest.core.model import (
     StateSpaceModel,
     observation_and_jacobians,
@@ -67,7 +68,7 @@ def predict(
         model, params, x, u, t, dt, noise.Q.shape[-1]
     )
     Qk = noise.Q if W is None else W @ noise.Q @ W.T
-    P_pred = sm.predict_cov(A[..., None], P[..., None], Qk[..., None])[..., 0]
+    P_pred = symmetrize(A @ P @ A.T + Qk)
     return Gaussian(x_pred, P_pred), A, aux
 
 
@@ -118,15 +119,18 @@ def update(
     z_hat, Z, V = observation_and_jacobians(model, params, x_pred, u, t, noise.R.shape[-1])
     Rk = noise.R if V is None else V @ noise.R @ V.T
     observed = observed_mask(z, mask)
+    e, Z, Rk = masked_measurement(z, z_hat, Z, Rk, observed)
+
+    PZt = P_pred @ Z.T
+    S = symmetrize(Z @ PZt + Rk)
+    S_chol = jnp.linalg.cholesky(S)
+    K = cho_solve((S_chol, True), PZt.T).T  # (n, m) = P Z^T S^-1
+    x_post = x_pred + K @ e
+    IKZ = jnp.eye(x_pred.shape[-1], dtype=P_pred.dtype) - K @ Z
+    P_post = symmetrize(IKZ @ P_pred @ IKZ.T + K @ Rk @ K.T)
+
     num_observed = jnp.sum(observed)
-    # The small-matrix algebra of jaxest.core.smallmat with one lane: fused loops instead of
-    # dot and LAPACK calls (the same arithmetic; about 3x faster per step on CPU).
-    lane = lambda a: a[..., None]  # noqa: E731
-    e, Zm, Rm = sm.masked_measurement(lane(z), lane(z_hat), lane(Z), lane(Rk), lane(observed))
-    x_post, P_post, S, ll = sm.joseph_update(
-        lane(x_pred), lane(P_pred), e, Zm, Rm, lane(num_observed)
-    )
-    x_post, P_post, S, ll, e = x_post[..., 0], P_post[..., 0], S[..., 0], ll[0], e[..., 0]
+    ll = gaussian_log_likelihood(e, S_chol, num_observed)
     return Gaussian(x_post, P_post), e, S, ll, num_observed
 
 
@@ -228,7 +232,7 @@ def batch_filter(
     :func:`jaxest.core.data.stack_steps`); ``params`` and ``noise`` are shared.
 
     Computed by :func:`jaxest.core.lanes.lane_filter` (the batch as the innermost axis), which
-    gives the same numbers as ``jax.vmap(filter, in_axes=(None, None, None, 0, 0))`` and is
+    gives the numbers of ``jax.vmap(filter, in_axes=(None, None, None, 0, 0))`` to rounding and is
     several times faster for large batches."""
     from jaxest.core.lanes import lane_filter
 
