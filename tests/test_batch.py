@@ -176,21 +176,28 @@ def test_a_failed_write_is_reported_with_exit_4(logs, tmp_path, monkeypatch):
     assert (out / "walk.mcap").exists() and not (out / "curve.mcap").exists()
 
 
+def _flat(text: str) -> str:
+    """A usage error's text without the box and line breaks of its panel, which wraps the
+    message at the terminal's width (long temporary paths move the breaks)."""
+    return " ".join(text.replace("│", " ").split())
+
+
 def test_outputs_that_collide_or_replace_inputs_are_a_usage_error(logs, tmp_path):
     other = tmp_path / "elsewhere"
     other.mkdir()
     twin = other / "walk.mcap"
     twin.write_bytes(logs["walk"].read_bytes())
     r = runner.invoke(app, ["filter", str(logs["walk"]), str(twin), "-o", str(tmp_path / "o")])
-    assert r.exit_code == 2 and "would be written to the same output" in r.output
+    assert r.exit_code == 2 and "would be written to the same output" in _flat(r.output)
     r = runner.invoke(app, ["filter", str(logs["walk"]), str(logs["curve"]),
                             "-o", str(logs["walk"].parent)])
-    assert r.exit_code == 2 and "would replace an input log" in r.output
+    assert r.exit_code == 2 and "would replace an input log" in _flat(r.output)
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"version": 1, "Q_diag": [-1.0] * 12, "R_diag": [1.0] * 12}))
     r = runner.invoke(app, ["filter", str(logs["walk"]), "-o", str(tmp_path / "x.mcap"),
                             "--params", str(bad)])
-    assert r.exit_code == 2 and "Q_diag[0] = -1.0 is not a positive finite variance" in r.output
+    assert r.exit_code == 2 and (
+        "Q_diag[0] = -1.0 is not a positive finite variance" in _flat(r.output))
 
 
 def test_a_non_finite_estimate_is_never_written_silently(logs, tmp_path):
