@@ -70,17 +70,16 @@ def simulate_set(folder: Path, specs: Sequence[tuple[str, int]], duration: float
     return paths
 
 
-def filter_errors(paths: Sequence[str], config: E.EstimatorConfig,
-                tuned: dict | None = None) -> dict[str, dict[str, float]]:
+def filter_errors(logs: Sequence[io.Log], config: E.EstimatorConfig,
+                  tuned: dict | None = None) -> dict[str, dict[str, float]]:
     """RMSE versus truth per log (``{path: {entry: rmse}}``) of the filter with the SIM presets
     (``tuned=None``) or a tuned file's parameters, all logs filtered as one batch."""
-    logs = [io.read_log(p, require_truth=True) for p in paths]
     steps = [pipeline.steps_from_log(lg, config) for lg in logs]
     params = [pipeline.params_from_log(lg, "SIM", config, tuned) for lg in logs]
     ests = pipeline.estimate_steps(steps, params, pipeline.noise_for("SIM", config, tuned),
                                    config)
-    return {p: pipeline.truth_errors(e, s, lg).filter
-            for p, e, s, lg in zip(paths, ests, steps, logs)}
+    return {lg.path: pipeline.truth_errors(e, s, lg).filter
+            for e, s, lg in zip(ests, steps, logs)}
 
 
 def pooled(errors: dict[str, dict[str, float]]) -> dict[str, float]:
@@ -154,13 +153,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
     t_sim = time.perf_counter() - t0
     print(f"{len(train)} training and {len(test)} test logs ({t_sim:.0f} s)")
 
-    results = {"presets": filter_errors(test, config)}
+    test_logs = [io.read_log(p, require_truth=True) for p in test]  # read once, filtered often
+    results = {"presets": filter_errors(test_logs, config)}
     fits = {}
     for name in a.objectives.split(","):
         path = a.out / f"tuned_{name}.json"
         fits[name] = fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                              [m for m in a.model_params.split(",") if m])
-        results[name] = filter_errors(test, config, pipeline.load_params(path))
+        results[name] = filter_errors(test_logs, config, pipeline.load_params(path))
 
     base = pooled(results["presets"])
     table = {k: ratios(pooled(v), base) for k, v in results.items()}

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxest.core import smallmat as sm
+from jaxest.core.ekf import _stack_result
 from jaxest.core.model import StateSpaceModel, observation_and_jacobians, transition_and_jacobians
 from jaxest.core.types import FilterResult, Gaussian, Noise, PyTree, StepOutput, Steps
 
@@ -103,18 +104,7 @@ def _lane_filter_block(
     _, (filtered, out) = jax.lax.scan(body, (x0, P0), xs)
     # (T, ..., B) -> (B, T, ...)
     back = lambda a: jnp.moveaxis(a, -1, 0)  # noqa: E731
-    filtered, out = jax.tree_util.tree_map(back, (filtered, out))
-    return FilterResult(
-        filtered=filtered,
-        predicted=out.predicted,
-        transition_jacobian=out.transition_jacobian,
-        innovation=out.innovation,
-        innovation_cov=out.innovation_cov,
-        log_likelihood=out.log_likelihood,
-        num_observed=out.num_observed,
-        aux=out.aux,
-        reset=out.reset,
-    )
+    return _stack_result(*jax.tree_util.tree_map(back, (filtered, out)))
 
 
 def lane_filter(
