@@ -13,7 +13,10 @@ uninterrupted one would.
 
 Two compiled functions serve the whole run: ``value_and_grad`` on a minibatch and the
 (cheap) optimiser update; the validation loss is a third (the objective alone) when a
-validation batch is given. Without one, the monitored loss is the training minibatch loss.
+validation batch is given. Without one, the monitored loss is the training loss when every
+step sees all logs. With minibatches and no validation set, the losses of different steps
+are of different logs and not comparable (the lowest is the easiest minibatch, not the best
+theta), so the result is the end point of the schedule and early stopping is off.
 """
 
 from __future__ import annotations
@@ -68,7 +71,8 @@ class FitConfig(NamedTuple):
 class FitResult(NamedTuple):
     """What :func:`fit` returns.
 
-    theta: the best parameters (lowest monitored loss: validation, else training minibatch).
+    theta: the best parameters: lowest validation loss; without validation, lowest training
+    loss when each step sees all logs, else (minibatches) the end point.
     final_theta, opt_state: the state after the last step (to continue by hand).
     step: steps done. best_step, best_loss: where and what the best monitored loss was.
     train_loss (steps,): minibatch loss before each update. val_step, val_loss (k,): the
@@ -332,7 +336,7 @@ def fit(
                 meta["val_step"].append(s)
                 meta["val_loss"].append(vl)
                 stop = monitor(vl, s, theta_before)
-            elif val is None:
+            elif val is None and bs == n_logs:
                 stop = monitor(loss, s, theta_before)
             else:
                 stop = False
@@ -362,6 +366,8 @@ def fit(
                 meta["val_step"].append(meta["step"])
                 meta["val_loss"].append(final_val)
                 monitor(final_val, meta["step"], theta)
+        elif bs < n_logs:  # minibatch losses are not comparable: keep the end point
+            meta["best_loss"], meta["best_step"], best_theta = final_train, meta["step"], theta
         elif meta.get("final_recorded") != meta["step"]:
             monitor(final_train, meta["step"], theta)
         meta["final_recorded"] = meta["step"]

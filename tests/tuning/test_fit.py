@@ -265,3 +265,22 @@ def test_early_stopping_stops_and_keeps_the_best(small):
     res = fit(obj, param.init(), train, val,
               FitConfig(steps=30, learning_rate=0.1, warmup_steps=0, patience=5, batch_size=3))
     assert res.best_loss < res.val_loss[0]
+
+
+def test_without_validation_minibatch_losses_do_not_pick_the_result(small):
+    """Minibatch losses of different logs are not comparable: the lowest one marks the easiest
+    minibatch, not the best theta. Without a validation set the result is the end point; with
+    all logs in every step it is the lowest training loss."""
+    obj, param, train, _ = small
+    kw = dict(trainable=param.trainable(), project=param.project)
+    cfg = FitConfig(steps=12, learning_rate=0.3, warmup_steps=0, batch_size=2, seed=3,
+                    patience=1)
+    res = fit(obj, param.init(), train, None, cfg, **kw)
+    assert not res.stopped_early and res.step == 12  # patience needs comparable losses
+    assert res.best_step == 12 and int(np.argmin(res.train_loss)) != 11
+    for a, b in zip(jax.tree_util.tree_leaves(res.theta),
+                    jax.tree_util.tree_leaves(res.final_theta)):
+        np.testing.assert_array_equal(a, b)
+    full = fit(obj, param.init(), train, None, cfg._replace(batch_size=None, patience=None),
+               **kw)
+    assert full.best_loss == pytest.approx(min(np.min(full.train_loss), full.final_train_loss))
