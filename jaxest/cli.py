@@ -240,6 +240,8 @@ def tune(
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (default implicit Euler; 0 = explicit, compiles faster)."),
     fit_p0: bool = typer.Option(False, help="Also fit the diagonal of P0."),
     kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
+    model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
+    nll_scores: str = typer.Option("sensors", help="What the nll objective scores: 'sensors' (the IMU's inclinations and rates) or 'attitude' (inclinations only)."),
 ) -> None:
     """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
     from tuning.cli import tune_command
@@ -249,7 +251,8 @@ def tune(
         steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
-        theta=theta, fit_p0=fit_p0, kind=kind)
+        theta=theta, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
+        nll_scores=nll_scores)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)
 

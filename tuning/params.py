@@ -482,5 +482,13 @@ def biped_parameterization(
         paths = dict(model_params)
     else:
         paths = {k: BIPED_MODEL_PATHS.get(k, k) for k in model_params}
+    if params0 is not None:
+        for name, path in paths.items():
+            try:
+                get_path(params0, path)
+            except ValueError:
+                raise ValueError(f"unknown model parameter {name!r}; fit one of "
+                                 f"{', '.join(BIPED_MODEL_PATHS)} or a dotted path into "
+                                 "EstimatorParams") from None
     return parameterization(noise0, q=q, r=r, p0=p0, p0_path="P0" if fit_P0 else None,
                             model_params=paths, model_bounds=model_bounds)

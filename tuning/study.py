@@ -99,13 +99,13 @@ def ratios(errors: dict[str, float], reference: dict[str, float]) -> dict[str, f
 
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
-            remat_chunk: int | None = 250) -> dict:
+            remat_chunk: int | None = 250, nll_scores: str = "sensors") -> dict:
     """``jaxest tune`` on ``train`` with ``objective``: diagonal Q and R per plane from the
     SIM presets (and multipliers of ``model_params``); returns the written file's
     ``fitted_on`` record (losses, timing)."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
-                      model_params=tuple(model_params))
+                      model_params=tuple(model_params), nll_scores=nll_scores)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
     return output.read_params(out)["fitted_on"]
@@ -140,6 +140,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--objectives", default="truth,nll")
     ap.add_argument("--model-params", default="c_cont,d_cont",
                     help="model parameters fitted as multipliers too ('' for Q and R only)")
+    ap.add_argument("--nll-scores", default="sensors", choices=("sensors", "attitude"),
+                    help="what the nll objective scores (see tuning.cli.ATTITUDE_COMPONENTS)")
     ap.add_argument("--quick", action="store_true",
                     help="4 training logs of 1.5 s, 10 steps: a smoke run")
     a = ap.parse_args(argv)
@@ -159,7 +161,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     for name in a.objectives.split(","):
         path = a.out / f"tuned_{name}.json"
         fits[name] = fit_one(name, train, a.steps, a.lr, path, a.batch_size,
-                             [m for m in a.model_params.split(",") if m])
+                             [m for m in a.model_params.split(",") if m],
+                             nll_scores=a.nll_scores)
         results[name] = filter_errors(test_logs, config, pipeline.load_params(path))
 
     base = pooled(results["presets"])

@@ -13,9 +13,14 @@ from jaxest.core.types import PyTree
 
 
 def get_path(tree: PyTree, path: str) -> Any:
-    """The leaf at a dotted path of NamedTuple fields / dict keys, e.g. ``"biped.robot.m"``."""
+    """The leaf at a dotted path of NamedTuple fields / dict keys, e.g. ``"biped.robot.m"``.
+
+    Raises ValueError naming the path and the missing part."""
     for name in path.split("."):
-        tree = tree[name] if isinstance(tree, Mapping) else getattr(tree, name)
+        try:
+            tree = tree[name] if isinstance(tree, Mapping) else getattr(tree, name)
+        except (KeyError, AttributeError, TypeError):
+            raise ValueError(f"parameter path {path!r}: nothing named {name!r} there") from None
     return tree
 
 

@@ -75,6 +75,8 @@ def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path)
         pipeline.noise_for("SIM", E.EstimatorConfig(meas="ACC"), tuned)
     # bad input gives exit code 2 and no file
     assert tune_command(paths, str(tmp_path / "x.json"), objective="bogus") == 2
+    assert tune_command(paths, str(tmp_path / "x.json"), nll_scores="bogus") == 2
+    assert tune_command(paths, str(tmp_path / "x.json"), model_params=("no_such",)) == 2
     assert tune_command([str(tmp_path / "missing.mcap")], str(tmp_path / "x.json")) == 2
     assert not (tmp_path / "x.json").exists()
 
