@@ -241,7 +241,7 @@ def tune(
     fit_p0: bool = typer.Option(False, help="Also fit the diagonal of P0."),
     kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
-    nll_scores: str = typer.Option("sensors", help="What the nll objective scores: 'sensors' (the IMU's inclinations and rates) or 'attitude' (inclinations only)."),
+    fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
 ) -> None:
     """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
     from tuning.cli import tune_command
@@ -252,7 +252,7 @@ def tune(
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
         theta=theta, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
-        nll_scores=nll_scores)
+        fit_r=fit_r)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)
 

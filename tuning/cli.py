@@ -37,12 +37,6 @@ filter's own last estimate (eq. 3.34-3.36), so their innovations measure the mod
 itself; their likelihood only grows as their R shrinks. Their R keeps its preset value.
 z_acc's components are all sensor data."""
 
-ATTITUDE_COMPONENTS: dict[str, tuple[int, ...]] = {"FULL": (0, 6), "ACC": (0, 4)}
-"""The IMU's inclinations alone (``nll_scores="attitude"``): the likelihood of predicting the
-next inclination given everything before. The rates still enter the filter, but vibration in
-them, which a white-noise R cannot describe, is rewarded only as far as it helps predict the
-inclination, which integrates it away."""
-
 NEES_WEIGHT = 0.01
 """Weight of the NEES calibration term of the truth objective (keeps P honest without
 trading accuracy for it)."""
@@ -55,6 +49,18 @@ def state_rmse(problem: O.Problem, theta, batch: O.Batch, states) -> dict[int, f
     mse = np.sum(np.where(np.asarray(ok)[..., None], np.asarray(sq), 0.0), axis=(0, 1))
     mse = mse / max(int(np.sum(ok)), 1)
     return {int(i): float(np.sqrt(mse[i])) for i in states}
+
+
+def frozen_r_mask(m: int, components: Sequence[int] | None, fit_r: bool) -> np.ndarray | None:
+    """(m,) bool, True for the entries of R the fit keeps: all without ``fit_r``; else those
+    outside the scored ``components`` (None: all scored, nothing frozen)."""
+    if not fit_r:
+        return np.ones(m, bool)
+    if components is None:
+        return None
+    frozen = np.ones(m, bool)
+    frozen[list(components)] = False
+    return frozen
 
 
 def read_logs(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
@@ -104,7 +110,7 @@ def tune_command(
     model_params: Sequence[str] = (),
     theta: float | None = None,
     warmup: int = 10,
-    nll_scores: str = "sensors",
+    fit_r: bool = True,
     patience: int | None = None,
     progress: bool | str = True,
     stream=None,
@@ -121,10 +127,8 @@ def tune_command(
     (default from the log). kind: "diag" or "cholesky"; share_planes: one block for V and S;
     fit_p0: also fit diag(P0); model_params: e.g. ("c_cont", "d_cont") multipliers. theta:
     theta-method parameter of the transition (None: the estimator's implicit Euler; 0: the
-    thesis's explicit Euler, much faster to compile). nll_scores: the components the "nll"
-    objective scores: "sensors" (:data:`SENSOR_COMPONENTS`) or "attitude"
-    (:data:`ATTITUDE_COMPONENTS`); the R of the unscored pseudo-measurements keeps its preset.
-    Returns the exit code.
+    thesis's explicit Euler, much faster to compile). fit_r: False keeps R at the presets
+    (Q, P0 and model parameters are fitted). Returns the exit code.
     """
     stream = sys.stdout if stream is None else stream
     err = sys.stderr
@@ -160,15 +164,8 @@ def tune_command(
               file=err)
 
     noise0 = E.noise_preset(src[0], config)
-    if nll_scores not in ("sensors", "attitude"):
-        print(f"error: unknown nll_scores {nll_scores!r}; use 'sensors' or 'attitude'", file=err)
-        return 2
-    table = ATTITUDE_COMPONENTS if nll_scores == "attitude" else SENSOR_COMPONENTS
-    components = table.get(config.meas) if objective == "nll" else None
-    frozen_r = None
-    if components is not None:
-        frozen_r = np.ones(config.m, bool)
-        frozen_r[list(SENSOR_COMPONENTS.get(config.meas, range(config.m)))] = False
+    components = SENSOR_COMPONENTS.get(config.meas) if objective == "nll" else None
+    frozen_r = frozen_r_mask(config.m, components, fit_r)
     try:
         param = biped_parameterization(config, noise0, tr_params[0], kind=kind,
                                        share_planes=share_planes, fit_P0=fit_p0,

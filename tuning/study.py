@@ -55,17 +55,20 @@ QUANTITIES: dict[str, tuple[str, str]] = {
 }
 """The scored quantities and their per-plane entries in :func:`jaxest.pipeline.truth_errors`."""
 
-def simulate_set(folder: Path, specs: Sequence[tuple[str, int]], duration: float) -> list[str]:
-    """Simulate each (scenario, seed) for ``duration`` [s] into ``folder`` (kept if present)."""
+def simulate_set(folder: Path, specs: Sequence[tuple[str, int]], duration: float,
+                 vibration: bool = True) -> list[str]:
+    """Simulate each (scenario, seed) for ``duration`` [s] into ``folder`` (kept if present);
+    ``vibration=False``: the IMU without its structural vibration."""
     from jaxest.biped import simulate
 
     folder.mkdir(parents=True, exist_ok=True)
+    sensors = None if vibration else simulate.SensorParams(vib_gyro=0.0, vib_acc=0.0)
     paths = []
     for name, seed in specs:
-        path = folder / f"{name}_{seed}_{duration:g}s.mcap"
+        path = folder / f"{name}_{seed}_{duration:g}s{'' if vibration else '_novib'}.mcap"
         if not path.exists():
-            synthetic.write_simulated(path, simulate.simulate_scenario(name, seed, duration),
-                                      name, seed)
+            sim = simulate.simulate_scenario(name, seed, duration, sensors=sensors)
+            synthetic.write_simulated(path, sim, name, seed)
         paths.append(str(path))
     return paths
 
@@ -99,13 +102,13 @@ def ratios(errors: dict[str, float], reference: dict[str, float]) -> dict[str, f
 
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
-            remat_chunk: int | None = 250, nll_scores: str = "sensors") -> dict:
+            remat_chunk: int | None = 250, fit_r: bool = True) -> dict:
     """``jaxest tune`` on ``train`` with ``objective``: diagonal Q and R per plane from the
     SIM presets (and multipliers of ``model_params``); returns the written file's
     ``fitted_on`` record (losses, timing)."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
-                      model_params=tuple(model_params), nll_scores=nll_scores)
+                      model_params=tuple(model_params), fit_r=fit_r)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
     return output.read_params(out)["fitted_on"]
@@ -140,8 +143,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--objectives", default="truth,nll")
     ap.add_argument("--model-params", default="c_cont,d_cont",
                     help="model parameters fitted as multipliers too ('' for Q and R only)")
-    ap.add_argument("--nll-scores", default="sensors", choices=("sensors", "attitude"),
-                    help="what the nll objective scores (see tuning.cli.ATTITUDE_COMPONENTS)")
+    ap.add_argument("--fix-r", default="",
+                    help="objectives (comma-separated) that keep the presets' R and fit Q only")
+    ap.add_argument("--no-vibration", action="store_true",
+                    help="simulate the IMU without structural vibration (a diagnosis run)")
     ap.add_argument("--quick", action="store_true",
                     help="4 training logs of 1.5 s, 10 steps: a smoke run")
     a = ap.parse_args(argv)
@@ -150,8 +155,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         train_specs, a.train_duration, a.steps = TRAIN[:4], 1.5, 10
     config = E.EstimatorConfig()
     t0 = time.perf_counter()
-    train = simulate_set(a.out / "logs", train_specs, a.train_duration)
-    test = simulate_set(a.out / "logs", test_specs, a.test_duration)
+    vib = not a.no_vibration
+    train = simulate_set(a.out / "logs", train_specs, a.train_duration, vib)
+    test = simulate_set(a.out / "logs", test_specs, a.test_duration, vib)
     t_sim = time.perf_counter() - t0
     print(f"{len(train)} training and {len(test)} test logs ({t_sim:.0f} s)")
 
@@ -162,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         path = a.out / f"tuned_{name}.json"
         fits[name] = fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                              [m for m in a.model_params.split(",") if m],
-                             nll_scores=a.nll_scores)
+                             fit_r=name not in a.fix_r.split(","))
         results[name] = filter_errors(test_logs, config, pipeline.load_params(path))
 
     base = pooled(results["presets"])
@@ -180,7 +186,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         print(f"  fit {k}: {len(train)} logs, minibatches of {a.batch_size}, first step "
               f"{f['first_step_seconds']:.1f} s (compilation), then "
               f"{f['seconds_per_step']:.2f} s/step")
-    summary = {"train": train, "test": test, "steps": a.steps, "lr": a.lr,
+    summary = {"train": train, "test": test, "steps": a.steps, "lr": a.lr, "vibration": vib,
+               "fix_r": a.fix_r,
                "batch_size": a.batch_size, "model_params": a.model_params,
                "presets_rmse": base, "ratios": table, "per_log_score": per_log,
                "rmse": {k: pooled(v) for k, v in results.items()},

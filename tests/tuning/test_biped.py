@@ -75,10 +75,18 @@ def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path)
         pipeline.noise_for("SIM", E.EstimatorConfig(meas="ACC"), tuned)
     # bad input gives exit code 2 and no file
     assert tune_command(paths, str(tmp_path / "x.json"), objective="bogus") == 2
-    assert tune_command(paths, str(tmp_path / "x.json"), nll_scores="bogus") == 2
     assert tune_command(paths, str(tmp_path / "x.json"), model_params=("no_such",)) == 2
     assert tune_command([str(tmp_path / "missing.mcap")], str(tmp_path / "x.json")) == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_which_entries_of_r_the_fit_keeps():
+    from tuning.cli import SENSOR_COMPONENTS, frozen_r_mask
+
+    assert frozen_r_mask(12, None, True) is None
+    assert frozen_r_mask(12, None, False).all() and frozen_r_mask(8, (0, 3), False).all()
+    fr = frozen_r_mask(12, SENSOR_COMPONENTS["FULL"], True)
+    assert fr.sum() == 8 and not fr[[0, 3, 6, 9]].any()
 
 
 def _simulated_log(path, name: str, seed: int, duration: float) -> None:
