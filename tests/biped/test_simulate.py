@@ -8,14 +8,19 @@ coarse run of the convergence test.
 
 import jaxest  # noqa: F401  (float64 before anything else)
 
+import importlib.util
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
 
+from jaxest import io
 from jaxest.biped import imu as IMU
 from jaxest.biped import simulate as S
 from jaxest.biped.params import LOLA
 
+DATA = Path(__file__).resolve().parents[2] / "data"
 DT = 0.002
 T_LONG = 5000  # 10 s
 T_SHORT = 400  # 0.8 s
@@ -256,3 +261,39 @@ def test_vmap_over_seeds_equals_loop_and_metadata_nominal(fine_log):
     assert single.plan["com_position"].shape == (T_SHORT, 3)
     assert single.imu["orientation"].shape == (160, 4)
     assert single.ft_left["torque"].shape == (800, 3)
+
+
+# ----------------------------------------------------------------------------------------------
+# The sample logs of data/ (read from the committed files; no simulation here)
+# ----------------------------------------------------------------------------------------------
+def _samples():
+    spec = importlib.util.spec_from_file_location("make_samples", DATA / "make_samples.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.SAMPLES
+
+
+@pytest.mark.parametrize("name, scenario, seed, duration", _samples(), ids=lambda v: str(v))
+def test_sample_log_is_what_make_samples_lists(name, scenario, seed, duration):
+    log = io.read_log(DATA / name, require_truth=True)
+    assert (log.source, log.scenario) == ("sim", scenario)
+    assert log.metadata["jaxest.simulation"]["seed"] == str(seed)
+    assert log.t.shape[0] == round(duration / DT) and not log.warnings
+
+
+def test_board_sample_log_steps_onto_the_board_and_off_it():
+    """data/board.mcap crosses the whole board: both feet stand on it (fully raised by the
+    height controller) for one stretch each, and the log starts and ends on the floor. T stays
+    at the planned flat-ground foothold, so the true height of T's origin ignores the board."""
+    log = io.read_log(DATA / "board.mcap", require_truth=True)
+    _, d = S.scenario(log.scenario)
+    x = log.truth.com_position[:, 0]
+    raised = log.foot_height_correction
+    first = np.flatnonzero((raised > 0).any(axis=1))[0]
+    assert x[first] < d.board_x0 and x[-1] > d.board_x0 + d.board_length
+    assert not raised[0].any() and not raised[-1].any()
+    for foot in np.isclose(raised, d.board_height).T:
+        on = np.flatnonzero(foot)
+        assert on.size > 250 and foot[on[0]:on[-1] + 1].all()  # > 0.5 s, in one stretch
+    assert raised.min() > -1e-12 and raised.max() < d.board_height + 1e-12  # nothing else
+    assert np.abs(log.truth.x_S[:, 1]).max() < 3e-3  # the static contact sink, a millimetre or two
