@@ -236,7 +236,7 @@ back on.)
 
 * `02_tuning.ipynb` fits Q and R by gradient descent through this filter.
 * `03_thesis_chapter4.ipynb` repeats the thesis's chapter 4 (KMS versus KON, z_acc versus
-  z_full, parameter errors, pushes, the external-force extension) with the truth.
+  z_full, parameter errors, pushes, the board, the external-force extension) with the truth.
 * On the command line: `jaxest simulate`, `jaxest filter`, `jaxest plot`, `jaxest evaluate`."""),
 ("code", """\
 print(f"notebook ran in {time.perf_counter() - T_START:.0f} s")"""),
@@ -477,12 +477,13 @@ true state, so each verdict becomes a number:
 2. KMS versus KON (sec. 4.1/4.2);
 3. robustness to parameter errors (sec. 4.3);
 4. pushes (sec. 4.3);
-5. the external-force extension the thesis proposes in ch. 5.
+5. the board (sec. 4.3, fig. 4.15);
+6. the external-force extension the thesis proposes in ch. 5.
 
 Every variant uses implicit Euler with Newton (the thesis's explicit Euler diverges on the stiff
-contact law, see the README) and the thesis's SIM presets, on the 6 s sample logs of `data/`
-(simulated by `data/make_samples.py`). Run time: about two minutes on two cores, nearly all of
-it XLA compilation, once per estimator configuration."""),
+contact law, see the README) and the thesis's SIM presets, on the sample logs of `data/` (6 s;
+the board log 10 s), simulated by `data/make_samples.py`. Run time: about two minutes on two
+cores, nearly all of it XLA compilation, once per estimator configuration."""),
 ("code", SETUP),
 ("code", """\
 import jax
@@ -491,6 +492,7 @@ from jaxest import findings, io, pipeline, plots
 from jaxest.biped import estimator as E
 from jaxest.core import data as core_data
 from jaxest.core import ekf
+from jaxest.core.types import Gaussian
 
 LOGS = {name: io.read_log(DATA / f"{name}.mcap", require_truth=True)
         for name in ("walk", "step_in_place", "push_x_75")}
@@ -504,7 +506,9 @@ print({k: f"{v.t.shape[0]} steps" for k, v in LOGS.items()})"""),
 A small helper filters one log with the core filter, `jax.jit(jaxest.core.filter)`. This is
 the call `jaxest.findings` makes, so for logs of the same length all of them share one
 compiled program per configuration. A shorter log is padded with masked steps (pure
-predictions, `core.data.stack_steps`) to that length, for the same reason. The RMSE helper
+predictions, `core.data.stack_steps`) to that length, for the same reason, and a longer one
+(the 10 s board log) is filtered in pieces of that length, each starting from the belief the
+one before ended with: the filter is a scan, so this is exact. The RMSE helper
 grades the estimate against `/truth`, per plane: inclination, rate, height, horizontal velocity
 and horizontal position."""),
 ("code", """\
@@ -516,15 +520,18 @@ def run(log, config, params=None):
     \"\"\"Filter one log; returns (mean (T, n), P diagonal (T, n), steps).\"\"\"
     steps = pipeline.steps_from_log(log, config)
     T = steps.z.shape[0]
-    padded = steps
-    if T < T_LOG:  # (a longer log runs as it is, with a compilation of its own)
-        padded = jax.tree_util.tree_map(lambda a: a[0], core_data.stack_steps([steps], T_LOG)[0])
+    n = -(-T // T_LOG)  # pieces of T_LOG steps, the last one padded
+    padded = jax.tree_util.tree_map(lambda a: a[0], core_data.stack_steps([steps], n * T_LOG)[0])
     params = pipeline.params_from_log(log, "SIM", config) if params is None else params
-    res = _filter(E.make_model(config), params, pipeline.noise_for("SIM", config),
-                  E.initial_belief(params, padded), padded)
-    mean = np.asarray(res.filtered.mean)[:T]
-    P = np.asarray(np.diagonal(res.filtered.cov, axis1=1, axis2=2))[:T]
-    return mean, P, steps
+    model, noise = E.make_model(config), pipeline.noise_for("SIM", config)
+    belief, mean, P = E.initial_belief(params, padded), [], []
+    for i in range(n):
+        piece = jax.tree_util.tree_map(lambda a: a[i * T_LOG:(i + 1) * T_LOG], padded)
+        res = _filter(model, params, noise, belief, piece)
+        belief = Gaussian(res.filtered.mean[-1], res.filtered.cov[-1])
+        mean.append(np.asarray(res.filtered.mean))
+        P.append(np.asarray(np.diagonal(res.filtered.cov, axis1=1, axis2=2)))
+    return np.concatenate(mean)[:T], np.concatenate(P)[:T], steps
 
 
 def truth12(log):
@@ -703,13 +710,7 @@ The sample log `push_x_75` has a 75 N half-sine push along x_I at the COM at t =
 0.15 s. The thesis asks two things of the estimator: the disturbance must be visible in the
 estimated state, so that the planner can react, and the filter must stay stable and return to
 its usual behaviour afterwards. With the truth, both become numbers: the peak rate during the
-push against the true peak, and the error during the push against the error before it.
-
-The board (thesis fig. 4.15, a test on the real robot) is not in this notebook: the `board`
-scenario's board lies 1.86 m ahead, so a run that crosses it lasts about 8 s, and simulating it
-here would take the notebook past its time budget in CI. To look at it:
-`jaxest simulate --scenario board --duration 8 -o board.mcap`, then
-`run(io.read_log("board.mcap", require_truth=True), FULL)`."""),
+push against the true peak, and the error during the push against the error before it."""),
 ("code", """\
 lg = LOGS["push_x_75"]
 ts = seconds(lg)
@@ -743,7 +744,112 @@ for a in ax[1:]:
 fig.tight_layout()
 plt.show()"""),
 ("md", """\
-## 5. The external-force extension (thesis ch. 5)
+## 5. The board (thesis 4.3, fig. 4.15)
+
+On the real robot the thesis laid a board, about 4 cm thick, across LOLA's path and walked over
+it as in sec. 4.2. It saw the disturbance in both planes, and the states back to their usual
+course shortly after the obstacle (fig. 4.15, the estimated COM height, disturbed at t ≈ 7 s).
+Without a truth it could not say how large the error was.
+
+The sample log `board` is the `board` scenario, 10 s long: the same walk with an 8 cm foot lift,
+and a 4 cm board lying across the path from x = 1.86 to 3.06 m. The simulator's height
+controller raises each foot that lands on the board and logs the raise as
+`foot_height_correction`, the input of eq. 3.40/3.41. T stays at the planned flat-ground
+foothold, so the true COM height keeps to its plan on the board as on the floor (within 2 mm):
+any change in the estimated height is an error of the estimate. The estimator is told nothing about the board; its contact model
+keeps the ground at z_I = 0. Both models run on the programs compiled above, the 5000 steps in
+two pieces."""),
+("code", """\
+from jaxest.biped.gait import scenario
+
+board = io.read_log(DATA / "board.mcap", require_truth=True)
+tb = seconds(board)
+B = scenario(board.scenario)[1]                  # the board: height, start x0 and length in I
+raised = board.foot_height_correction            # (T, 2) [m], right and left foot
+k_up, k_down = np.flatnonzero((raised > 0).any(axis=1))[[0, -1]]
+T_UP, T_DOWN = tb[k_up], tb[k_down]
+x_com = board.truth.com_position[:, 0]
+print(f"board from x = {B.board_x0:.2f} to {B.board_x0 + B.board_length:.2f} m, "
+      f"{100 * B.board_height:.0f} cm high; the first foot swings onto it at {T_UP:.2f} s "
+      f"(true COM at x = {x_com[k_up]:.2f} m), the last lands back on the floor at {T_DOWN:.2f} s "
+      f"(x = {x_com[k_down]:.2f} m)")
+# the log walks onto the whole board and off it again, with both feet
+assert x_com[k_up] < B.board_x0 and x_com[-1] > B.board_x0 + B.board_length
+assert np.allclose(raised.max(axis=0), B.board_height) and not raised[-1].any()
+
+before_board = (tb >= 1.0) & (tb < T_UP)
+on_board, after_board = (tb >= T_UP) & (tb <= T_DOWN), tb > T_DOWN
+gamma = pipeline.params_from_log(board, "SIM", FULL).gamma
+com_z = jax.jit(jax.vmap(lambda x, u: E.com_estimate(x, u, gamma)[0][2]))   # eq. 3.42
+over = {}
+for name, config in (("KON", FULL), ("KMS", KMS)):
+    mean, _, steps = run(board, config)
+    over[name] = mean, np.asarray(com_z(mean, steps.u))
+
+rows = []
+for name, (mean, cz) in over.items():
+    err = mean[:, :12] - truth12(board)
+    ez = cz - board.truth.com_position[:, 2]
+    for label, w in ((f"before, 1–{T_UP:.1f} s", before_board), ("on the board", on_board),
+                     (f"after, {T_DOWN:.1f}–{tb[-1]:.0f} s", after_board)):
+        e = rmse(mean, board, window=w)
+        rows.append([name, label, *(1e3 * np.abs(a[w]).max() for a in (err[:, 1], err[:, 7], ez)),
+                     1e3 * e["phi_V"], 1e3 * e["phi_S"], e["dphi_V"], e["dphi_S"], e["v_V"], e["v_S"]])
+table(["model (z_full)", "window", "max abs z_V error [mm]", "z_S [mm]", "COM z [mm]",
+       "phi_V RMSE [mrad]", "phi_S [mrad]", "dphi_V RMSE [rad/s]", "dphi_S", "dy_V RMSE [m/s]",
+       "dx_S"], rows)
+
+err = over["KON"][0][:, :12] - truth12(board)
+z_err = np.abs(err[:, [1, 7]]).max(axis=1)       # the larger of the two planes' height errors
+normal = z_err[before_board].max()
+out = np.flatnonzero(z_err > normal)
+print(f"KON: the height error exceeds its largest value before the board ({1e3 * normal:.1f} mm) "
+      f"from {tb[out[0]]:.2f} to {tb[out[-1]]:.2f} s; "
+      f"largest inclination error over the log {1e3 * np.abs(err[:, [0, 6]]).max():.2f} mrad")
+# KON: millimetres on the floor before and after, centimetres (but bounded) on the board
+assert z_err[before_board | after_board].max() < 2e-3
+assert 1e-2 < z_err[on_board].max() < 0.1
+assert np.abs(err[:, [0, 6]]).max() < 3e-3"""),
+("code", """\
+fig, ax = plt.subplots(2, 2, figsize=(13, 6.4), sharex=True)
+mean, cz = over["KON"]
+ax[0, 0].plot(tb, 1e3 * board.truth.com_position[:, 2], "k", lw=1, label="truth")
+ax[0, 0].plot(tb, 1e3 * cz, "C0", lw=0.8, label="KON")
+ax[0, 0].set_ylabel("COM height r_COM,z [mm]")
+ax[0, 0].set_title("COM height (fig. 4.15); grey: foot height corrections")
+lift = ax[0, 0].twinx()
+for i, ls in ((0, "--"), (1, ":")):
+    lift.plot(tb, 1e3 * raised[:, i], color="0.55", ls=ls, lw=0.8)
+lift.set_ylabel("foot height correction [mm]")
+ax[0, 1].plot(tb, 1e3 * err[:, 1], "C0", lw=0.8, label="z_V error, KON")
+ax[0, 1].plot(tb, 1e3 * err[:, 7], "C3", lw=0.8, label="z_S error, KON")
+ax[0, 1].set_ylabel("[mm]")
+for a, i, plane in ((ax[1, 0], 0, "V"), (ax[1, 1], 6, "S")):
+    a.plot(tb, 1e3 * truth12(board)[:, i], "k", lw=1, label="truth")
+    for name, c in (("KON", "C0"), ("KMS", "C3")):
+        a.plot(tb, 1e3 * over[name][0][:, i], c, lw=0.7, label=name)
+    a.set_ylabel(f"phi_{plane} [mrad]")
+    a.set_xlabel("t [s]")
+for a in ax.flat:
+    a.axvspan(T_UP, T_DOWN, color="0.93", zorder=0)
+    a.set_xlim(T_UP - 1.0, tb[-1])
+    a.legend(fontsize=7, loc="upper left")
+fig.tight_layout()
+plt.show()"""),
+("md", """\
+The thesis's verdict holds: the board shows in both planes, and the estimate returns to its
+usual course once the robot is off it. The truth adds what fig. 4.15 could not show: the
+disturbance is an error of the estimate, not a motion of the robot. The true COM height keeps
+its planned course over the board, while KON's estimate rises by up to about 6 cm (z_S by up to
+8 cm, z_V by 4 cm) from 5.7 s, when the first foot on the board becomes the stance foot, until
+8.4 s, when the last foot has left it (it lands on the floor at 8.8 s). Meanwhile its rate
+errors triple and its horizontal-velocity errors grow from below 1 mm/s to 0.1-0.2 m/s. Its
+contact model has no board: the ground stays at z_I = 0 while the height corrections raise
+the feet by 4 cm. The inclinations are untouched (RMSE about 0.5 mrad in every window, both models). KMS, without
+a contact model, keeps its rate error on the board, but its heights drift anyway (by 0.3 m
+before the board and 1.2 m at the end, sec. 2), so the board cannot be seen in them."""),
+("md", """\
+## 6. The external-force extension (thesis ch. 5)
 
 The thesis proposes an unknown horizontal force at the COM as an extra state. With
 `EstimatorConfig(external_force=True)` the state gains (F_y, F_x) in I, a random walk of 20 N
@@ -787,7 +893,10 @@ thesis's chapter 4:
 * KMS versus KON: the error of each state and the lag and smoothing of the rate, side by side.
 * Parameter errors: the change of every error as a ratio to the nominal model.
 * Pushes and the external-force state: peaks, errors during the disturbance, and how well the
-  proposed force state recovers a push it was never told about."""),
+  proposed force state recovers a push it was never told about.
+* The board: the disturbance of fig. 4.15 is an error of the estimate (centimetres of height
+  on a robot whose true COM height does not change), and it is gone once both feet are back on
+  the floor."""),
 ("code", """\
 print(f"notebook ran in {time.perf_counter() - T_START:.0f} s")"""),
 ]
