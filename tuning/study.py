@@ -49,6 +49,14 @@ TEST: tuple[tuple[str, int], ...] = (
 )
 """(scenario, seed) of the test logs: other seeds, and four scenarios not trained on."""
 
+CONFIRM: tuple[tuple[str, int], ...] = (
+    ("walk", 301), ("curve", 302), ("step_in_place", 303), ("push_y_100", 304),
+    ("mass_0.8", 305), ("inertia_0.5", 306), ("contact_1.5", 307), ("inertia_1.5", 308),
+)
+"""(scenario, seed) of the confirmation logs (``--confirm``): fixed after the study's design
+choices had been made on the test set, to check them on logs that influenced none of them
+(a lateral push, and parameter errors of other sizes)."""
+
 QUANTITIES: dict[str, tuple[str, str]] = {
     "phi": ("phi_V", "phi_S"), "dphi": ("dphi_V", "dphi_S"),
     "z": ("z_V", "z_S"), "v": ("v_V", "v_S"),
@@ -100,6 +108,29 @@ def ratios(errors: dict[str, float], reference: dict[str, float]) -> dict[str, f
     return out
 
 
+def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorConfig,
+              label: str = "test") -> dict:
+    """Filter ``paths`` with the presets and each tuned file, print and return the ratios:
+    ``{"presets_rmse", "ratios", "per_log_score", "rmse"}`` (pooled over the logs)."""
+    logs = [io.read_log(p, require_truth=True) for p in paths]  # read once, filtered often
+    results = {"presets": filter_errors(logs, config)}
+    results.update({k: filter_errors(logs, config, t) for k, t in tuned.items()})
+    base = pooled(results["presets"])
+    table = {k: ratios(pooled(v), base) for k, v in results.items()}
+    per_log = {k: {Path(p).stem: ratios(e, results["presets"][p])["score"]
+                   for p, e in v.items()} for k, v in results.items() if k != "presets"}
+    print(f"\n{label.capitalize()} set, RMSE / the SIM presets' (phi, dphi, z, v averaged over "
+          "the planes):")
+    print(f"  {'':<10}" + "".join(f"{q:>9}" for q in (*QUANTITIES, "score")))
+    for k, r in table.items():
+        print(f"  {k:<10}" + "".join(f"{r[q]:>9.3f}" for q in (*QUANTITIES, "score")))
+    print(f"Score per {label} log:")
+    for k, scores in per_log.items():
+        print(f"  {k:<6} " + "  ".join(f"{n.rsplit('_', 2)[0]} {s:.2f}" for n, s in scores.items()))
+    return {"presets_rmse": base, "ratios": table, "per_log_score": per_log,
+            "rmse": {k: pooled(v) for k, v in results.items()}}
+
+
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
             remat_chunk: int | None = 250, fit_r: bool = True) -> dict:
@@ -147,6 +178,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="objectives (comma-separated) that keep the presets' R and fit Q only")
     ap.add_argument("--no-vibration", action="store_true",
                     help="simulate the IMU without structural vibration (a diagnosis run)")
+    ap.add_argument("--confirm", action="store_true",
+                    help="also score the fits on the confirmation logs (CONFIRM)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="use OUT/tuned_<objective>.json where it exists instead of fitting")
     ap.add_argument("--quick", action="store_true",
                     help="4 training logs of 1.5 s, 10 steps: a smoke run")
     a = ap.parse_args(argv)
@@ -161,37 +196,27 @@ def main(argv: Sequence[str] | None = None) -> dict:
     t_sim = time.perf_counter() - t0
     print(f"{len(train)} training and {len(test)} test logs ({t_sim:.0f} s)")
 
-    test_logs = [io.read_log(p, require_truth=True) for p in test]  # read once, filtered often
-    results = {"presets": filter_errors(test_logs, config)}
-    fits = {}
+    fits, tuned = {}, {}
     for name in a.objectives.split(","):
         path = a.out / f"tuned_{name}.json"
-        fits[name] = fit_one(name, train, a.steps, a.lr, path, a.batch_size,
-                             [m for m in a.model_params.split(",") if m],
-                             fit_r=name not in a.fix_r.split(","))
-        results[name] = filter_errors(test_logs, config, pipeline.load_params(path))
-
-    base = pooled(results["presets"])
-    table = {k: ratios(pooled(v), base) for k, v in results.items()}
-    per_log = {k: {Path(p).stem: ratios(e, results["presets"][p])["score"]
-                   for p, e in v.items()} for k, v in results.items() if k != "presets"}
-    print("\nTest set, RMSE / the SIM presets' (phi, dphi, z, v averaged over the planes):")
-    print(f"  {'':<10}" + "".join(f"{q:>9}" for q in (*QUANTITIES, "score")))
-    for k, r in table.items():
-        print(f"  {k:<10}" + "".join(f"{r[q]:>9.3f}" for q in (*QUANTITIES, "score")))
-    print("\nScore per test log:")
-    for k, scores in per_log.items():
-        print(f"  {k:<6} " + "  ".join(f"{n.rsplit('_', 2)[0]} {s:.2f}" for n, s in scores.items()))
+        if not (a.reuse and path.exists()):
+            fit_one(name, train, a.steps, a.lr, path, a.batch_size,
+                    [m for m in a.model_params.split(",") if m],
+                    fit_r=name not in a.fix_r.split(","))
+        fits[name] = output.read_params(path)["fitted_on"]
+        tuned[name] = pipeline.load_params(path)
     for k, f in fits.items():
         print(f"  fit {k}: {len(train)} logs, minibatches of {a.batch_size}, first step "
               f"{f['first_step_seconds']:.1f} s (compilation), then "
               f"{f['seconds_per_step']:.2f} s/step")
-    summary = {"train": train, "test": test, "steps": a.steps, "lr": a.lr, "vibration": vib,
-               "fix_r": a.fix_r,
-               "batch_size": a.batch_size, "model_params": a.model_params,
-               "presets_rmse": base, "ratios": table, "per_log_score": per_log,
-               "rmse": {k: pooled(v) for k, v in results.items()},
-               "fits": fits, "simulation_seconds": t_sim}
+
+    sets = {"test": test}
+    if a.confirm:
+        sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
+    scored = {k: score_set(paths, tuned, config, k) for k, paths in sets.items()}
+    summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
+               "fix_r": a.fix_r, "batch_size": a.batch_size, "model_params": a.model_params,
+               **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
     output.write_json_atomic(a.out / "study.json", summary)
     plot_losses(fits, a.out / "loss.png")
     print(f"wrote {a.out / 'study.json'} and {a.out / 'loss.png'}")
