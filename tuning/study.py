@@ -1,18 +1,21 @@
-"""Tuned versus hand-tuned: fit Q and R on simulated logs, judge them on other logs.
+"""Tuned versus hand-tuned: fit Q on simulated logs, judge it on other logs.
 
-    python -m tuning.study [--out study] [--steps 60] [--objectives truth,nll] [--quick]
+    python -m tuning.study [--out study] [--objectives truth,nll] [--confirm] [--fit-r truth]
+                           [--no-vibration] [--reuse] [--quick]
 
 1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
    wrong mass, wrong contact); logs are cached as MCAP files under ``OUT/logs``.
-2. Fits the estimator's diagonal Q and R per plane from the thesis's SIM presets (tables
-   F.5/F.6) by Adam through the filter, twice:
+2. Fits, from the thesis's SIM presets (tables F.5/F.6), the estimator's diagonal Q per plane
+   and multipliers on the contact stiffness and damping by Adam through the filter; R keeps
+   the presets' values unless the objective is named in ``--fit-r``. Per objective:
    * ``nll``: the innovation likelihood alone (no truth: what a user does on real logs);
    * ``truth``: the mean over phi, dphi, z and the horizontal velocity of each plane of the
      RMSE against ``/truth`` divided by the presets' RMSE on the training set (the score
      below, on the training logs), plus a small NEES calibration term.
 3. Filters the test set with the presets and with each fitted file (KON, z_full, implicit
-   Euler with Newton: the estimator's defaults) and prints the RMSE ratios to the presets.
+   Euler with Newton: the estimator's defaults) and prints the RMSE ratios to the presets;
+   with ``--confirm`` also the confirmation set (:data:`CONFIRM`).
 
 The score is the issue's: for phi, dphi, z and the horizontal velocity, the RMSE over the
 test set (all logs pooled) averaged over the two planes and divided by the presets'; then
@@ -174,8 +177,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--objectives", default="truth,nll")
     ap.add_argument("--model-params", default="c_cont,d_cont",
                     help="model parameters fitted as multipliers too ('' for Q and R only)")
-    ap.add_argument("--fix-r", default="",
-                    help="objectives (comma-separated) that keep the presets' R and fit Q only")
+    ap.add_argument("--fit-r", default="",
+                    help="objectives (comma-separated) that fit R too; the others keep the "
+                         "presets' R")
     ap.add_argument("--no-vibration", action="store_true",
                     help="simulate the IMU without structural vibration (a diagnosis run)")
     ap.add_argument("--confirm", action="store_true",
@@ -202,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         if not (a.reuse and path.exists()):
             fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                     [m for m in a.model_params.split(",") if m],
-                    fit_r=name not in a.fix_r.split(","))
+                    fit_r=name in a.fit_r.split(","))
         fits[name] = output.read_params(path)["fitted_on"]
         tuned[name] = pipeline.load_params(path)
     for k, f in fits.items():
@@ -215,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
     scored = {k: score_set(paths, tuned, config, k) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
-               "fix_r": a.fix_r, "batch_size": a.batch_size, "model_params": a.model_params,
+               "fit_r": a.fit_r, "batch_size": a.batch_size, "model_params": a.model_params,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
     output.write_json_atomic(a.out / "study.json", summary)
     plot_losses(fits, a.out / "loss.png")
