@@ -7,8 +7,11 @@
    (other seeds, and scenarios the training set does not have: a harder push, the board,
    wrong mass, wrong contact); logs are cached as MCAP files under ``OUT/logs``.
 2. Fits, from the thesis's SIM presets (tables F.5/F.6), the estimator's diagonal Q per plane
-   and multipliers on the contact stiffness and damping by Adam through the filter; R keeps
-   the presets' values unless the objective is named in ``--fit-r``. Per objective:
+   and multipliers on the contact stiffness and damping by Adam through the filter, and R for
+   the objectives named in ``--fit-r`` (default ``nll``). The likelihood measures noise
+   levels, so it needs R free. The truth objective's RMSE cannot tell a joint scaling of Q, R and
+   P0 (the estimate does not change), so fitting R only adds freedom to overfit; it keeps the
+   presets' R. Per objective:
    * ``nll``: the innovation likelihood alone (no truth: what a user does on real logs);
    * ``truth``: the mean over phi, dphi, z and the horizontal velocity of each plane of the
      RMSE against ``/truth`` divided by the presets' RMSE on the training set (the score
@@ -177,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--objectives", default="truth,nll")
     ap.add_argument("--model-params", default="c_cont,d_cont",
                     help="model parameters fitted as multipliers too ('' for Q and R only)")
-    ap.add_argument("--fit-r", default="",
+    ap.add_argument("--fit-r", default="nll",
                     help="objectives (comma-separated) that fit R too; the others keep the "
                          "presets' R")
     ap.add_argument("--no-vibration", action="store_true",
