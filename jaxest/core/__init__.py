@@ -1,8 +1,9 @@
 """The estimator core: a generic, differentiable EKF over PyTrees.
 
 Building blocks (``predict``, ``update``, ``step``) and whole-log functions (``filter``,
-``sqrt_filter``, ``batch_filter``, ``rts_smoother``) are pure functions; see the README's API
-quick-start.
+``sqrt_filter``, ``batch_filter``, ``rts_smoother``, and the parallel-in-time
+``parallel_filter``, ``parallel_smoother``, ``iterated_parallel_smoother``) are pure functions;
+see the README's API quick-start.
 """
 
 from jaxest.core.data import make_steps, sample_and_hold, stack_steps
@@ -15,6 +16,13 @@ from jaxest.core.diagnostics import (
 )
 from jaxest.core.ekf import batch_filter, filter, predict, step, symmetrize, update
 from jaxest.core.model import StateSpaceModel, linearize
+from jaxest.core.parallel import (
+    AffineModel,
+    affine_model,
+    iterated_parallel_smoother,
+    parallel_filter,
+    parallel_smoother,
+)
 from jaxest.core.smoother import rts_smoother
 from jaxest.core.sqrt import sqrt_filter, sqrt_predict, sqrt_update
 from jaxest.core.theta import ThetaConfig, ThetaInfo, discretize, theta_step
@@ -30,10 +38,11 @@ from jaxest.core.types import (
 )
 
 __all__ = [
-    "FilterResult", "Gaussian", "Linearization", "Noise", "SmootherResult", "SqrtGaussian",
-    "StateSpaceModel", "StepOutput", "Steps", "ThetaConfig", "ThetaInfo", "batch_filter",
-    "discretize", "filter", "linearize", "make_steps", "nees", "nis", "observability_matrix",
-    "observability_rank", "predict", "rts_smoother", "sample_and_hold", "sqrt_filter",
-    "sqrt_predict", "sqrt_update", "stack_steps", "step", "symmetrize", "theta_step",
-    "trace_cov", "update",
+    "AffineModel", "FilterResult", "Gaussian", "Linearization", "Noise", "SmootherResult",
+    "SqrtGaussian", "StateSpaceModel", "StepOutput", "Steps", "ThetaConfig", "ThetaInfo",
+    "affine_model", "batch_filter", "discretize", "filter", "iterated_parallel_smoother",
+    "linearize", "make_steps", "nees", "nis", "observability_matrix", "observability_rank",
+    "parallel_filter", "parallel_smoother", "predict", "rts_smoother", "sample_and_hold",
+    "sqrt_filter", "sqrt_predict", "sqrt_update", "stack_steps", "step", "symmetrize",
+    "theta_step", "trace_cov", "update",
 ]

@@ -2,8 +2,10 @@
 
 Särkkä and García-Fernández (2021, IEEE TAC 66(1), "Temporal parallelization of Bayesian
 smoothers") write the filter and the smoother of an affine-Gaussian model as prefix sums of an
-associative operator, so ``jax.lax.associative_scan`` computes them in O(log T) span (O(T log T)
-work, about a constant factor more arithmetic than the sequential recursions). The results are
+associative operator, so ``jax.lax.associative_scan`` computes them in O(log T) span. JAX's
+scan is the work-efficient one (about 2T combinations in 2 log2(T) levels), so the work stays
+O(T), but a combination (an n x n inverse and about a dozen n x n products) costs several Kalman
+steps, and every level is a separate piece of the compiled program. The results are
 the numbers of :func:`jaxest.core.filter` and :func:`jaxest.core.rts_smoother` on the same
 model, to rounding, in the same :class:`~jaxest.core.types.FilterResult` and
 :class:`~jaxest.core.types.SmootherResult` types.
@@ -24,7 +26,7 @@ in information form, ``NI(x_{k-1}; eta_k, J_k)``::
 
 Element 1 conditions on the prior instead: the same formulas with ``A -> 0``, ``b -> A_1 m_0 +
 b_1`` and ``Q -> A_1 P_0 A_1^T + Q_1`` (so F_1 = 0, eta_1 = 0, J_1 = 0). Two elements combine,
-i before j, with ``M = (I + C_i J_j)^-1`` (one LU factorisation; ``M^T = (I + J_j C_i)^-1``)::
+i before j, with ``M = (I + C_i J_j)^-1`` (formed once; ``M^T = (I + J_j C_i)^-1``)::
 
     F_ij = F_j M F_i              g_ij = F_j M (g_i + C_i eta_j) + g_j
     C_ij = F_j M C_i F_j^T + C_j  eta_ij = F_i^T M^T (eta_j - J_j g_i) + eta_i
@@ -53,7 +55,12 @@ smoothed means: the parallel iterated extended Kalman smoother (Yaghoobi, Corenf
 Särkkä 2021, "Parallel iterated extended and sigma-point Kalman smoothers", ICASSP).
 
 Every function is pure and composes with ``jit``, ``vmap`` and ``grad``; covariances are
-symmetrised after every operation, and inverses are Cholesky (SPD) or LU (general) solves.
+symmetrised after every operation, and SPD inverses are Cholesky solves (the one general
+matrix, ``I + C_i J_j`` of the combination, is inverted by LU with pivoting).
+
+Limits seen on CPU (jax 0.10.2): compiling costs several seconds (3-18 s measured) against
+under 1 s for the sequential scan, and more in reverse mode, because the scan is unrolled into
+about 2 log2(T) levels that each hold a copy of the combination.
 """
 
 from __future__ import annotations
@@ -62,7 +69,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
+from jax.scipy.linalg import cho_factor, cho_solve
 
 from jaxest.core.ekf import gaussian_log_likelihood, masked_measurement, observed_mask, symmetrize
 from jaxest.core.model import (
@@ -88,7 +95,8 @@ class AffineModel(NamedTuple):
     ``z_k = H_k x_k + c_k + r_k``, ``r_k ~ N(0, R_k)``.
 
     A: (T, n, n) transition matrices;  b: (T, n) transition offsets (state units).
-    Q: (T, n, n) process-noise covariances (SPD, or PSD with an SPD prior).
+    Q: (T, n, n) process-noise covariances (PSD; the predicted covariances must be SPD, as
+       for :func:`jaxest.core.rts_smoother`).
     H: (T, m, n) measurement matrices; c: (T, m) measurement offsets (measurement units).
     R: (T, m, m) measurement-noise covariances (SPD on the observed components).
     """
@@ -169,17 +177,23 @@ def _filter_element(
 
 
 def _combine_filter(ei: FilterElement, ej: FilterElement) -> FilterElement:
-    """``e_i (x) e_j`` for element i before j (paper, Lemma 8); unbatched."""
+    """``e_i (x) e_j`` for element i before j (paper, Lemma 8); unbatched.
+
+    ``M = (I + C_i J_j)^-1`` is formed once (its eigenvalues lie in (0, 1], as C_i J_j is
+    similar to a PSD matrix). A factor-and-solve form (``lu_factor`` with two ``lu_solve``)
+    gives the same numbers, but its compiled scan hung in XLA's CPU runtime for T >= 16384
+    with jax 0.10.2, where this one runs.
+    """
     n = ei.g.shape[-1]
-    lu = lu_factor(jnp.eye(n, dtype=ei.C.dtype) + ei.C @ ej.J)  # I + C_i J_j
-    FjM = lu_solve(lu, ej.F.T, trans=1).T  # F_j (I + C_i J_j)^-1
-    MtFi = lu_solve(lu, ei.F)  # (I + C_i J_j)^-1 F_i, so F_i^T M^T = MtFi^T
+    M = jnp.linalg.inv(jnp.eye(n, dtype=ei.C.dtype) + ei.C @ ej.J)
+    FjM = ej.F @ M
+    MFi = M @ ei.F  # so that F_i^T M^T = MFi^T
     return FilterElement(
         F=FjM @ ei.F,
         g=FjM @ (ei.g + ei.C @ ej.eta) + ej.g,
         C=symmetrize(FjM @ ei.C @ ej.F.T + ej.C),
-        eta=MtFi.T @ (ej.eta - ej.J @ ei.g) + ei.eta,
-        J=symmetrize(MtFi.T @ ej.J @ ei.F + ei.J),
+        eta=MFi.T @ (ej.eta - ej.J @ ei.g) + ei.eta,
+        J=symmetrize(MFi.T @ ej.J @ ei.F + ei.J),
     )
 
 
@@ -384,6 +398,11 @@ def iterated_parallel_smoother(
     T, n = steps.z.shape[0], init.mean.shape[-1]
     if trajectory is None:
         trajectory = jnp.broadcast_to(init.mean, (T + 1, n))
+    if jnp.shape(trajectory) != (T + 1, n):
+        raise ValueError(
+            f"trajectory must have shape (T+1, n) = {(T + 1, n)} (row 0 at step 0), "
+            f"got {jnp.shape(trajectory)}"
+        )
 
     def iterate(traj):
         affine = affine_model(model, params, noise, steps, traj)
