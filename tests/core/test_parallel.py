@@ -312,7 +312,7 @@ def test_vmap_over_logs_equals_loop(system):
 
 @pytest.mark.skipif(
     not __import__("os").environ.get("JAXEST_SLOW_TESTS"),
-    reason="~30 s of compilation (reverse mode through the iterations); set JAXEST_SLOW_TESTS=1")
+    reason="12-30 s of compilation (reverse mode through the iterations); set JAXEST_SLOW_TESTS=1")
 def test_grad_through_iterated_smoother_is_finite_difference(pendulum):
     """grad (reverse mode through lax.scan of iterations and both associative scans) of the
     last linearisation's log-likelihood wrt g equals a central difference (the default first
