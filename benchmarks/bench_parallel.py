@@ -25,12 +25,12 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 
+from bench_core import median_time  # benchmarks/ is on sys.path when run as a script
 from jaxest import examples as ex
 from jaxest.core import (
     Gaussian,
@@ -46,15 +46,6 @@ from jaxest.core.parallel import (
     parallel_smoother,
     smooth_initial,
 )
-
-
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def compile_and_time(fn, args, repeats):
