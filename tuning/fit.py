@@ -366,11 +366,13 @@ def fit(
                 meta["val_step"].append(meta["step"])
                 meta["val_loss"].append(final_val)
                 monitor(final_val, meta["step"], theta)
-        elif bs < n_logs:  # minibatch losses are not comparable: keep the end point
-            meta["best_loss"], meta["best_step"], best_theta = final_train, meta["step"], theta
+        elif bs < n_logs:
+            meta["best_loss"] = final_train
         elif meta.get("final_recorded") != meta["step"]:
             monitor(final_train, meta["step"], theta)
         meta["final_recorded"] = meta["step"]
+    if val is None and bs < n_logs:  # minibatch losses are not comparable: keep the end point
+        best_theta, meta["best_step"] = theta, meta["step"]
     checkpoint_now()
 
     tl = np.asarray(meta["train_loss"], float)

@@ -281,6 +281,11 @@ def test_without_validation_minibatch_losses_do_not_pick_the_result(small):
     for a, b in zip(jax.tree_util.tree_leaves(res.theta),
                     jax.tree_util.tree_leaves(res.final_theta)):
         np.testing.assert_array_equal(a, b)
+    part = fit(obj, param.init(), train, None, cfg._replace(stop_after=5), **kw)
+    assert part.interrupted and part.best_step == 5  # an interrupted run keeps where it got
+    for a, b in zip(jax.tree_util.tree_leaves(part.theta),
+                    jax.tree_util.tree_leaves(part.final_theta)):
+        np.testing.assert_array_equal(a, b)
     full = fit(obj, param.init(), train, None, cfg._replace(batch_size=None, patience=None),
                **kw)
     assert full.best_loss == pytest.approx(min(np.min(full.train_loss), full.final_train_loss))
