@@ -310,9 +310,6 @@ def test_vmap_over_logs_equals_loop(system):
         np.testing.assert_allclose(out[2][i], ref.total_log_likelihood, atol=1e-8, rtol=0)
 
 
-@pytest.mark.skipif(
-    not __import__("os").environ.get("JAXEST_SLOW_TESTS"),
-    reason="12-30 s of compilation (reverse mode through the iterations); set JAXEST_SLOW_TESTS=1")
 def test_grad_through_iterated_smoother_is_finite_difference(pendulum):
     """grad (reverse mode through lax.scan of iterations and both associative scans) of the
     last linearisation's log-likelihood wrt g equals a central difference (the default first
