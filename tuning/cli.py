@@ -111,6 +111,7 @@ def tune_command(
     theta: float | None = None,
     warmup: int = 10,
     fit_r: bool = True,
+    imu_mode: str = "hold",
     patience: int | None = None,
     progress: bool | str = True,
     stream=None,
@@ -128,7 +129,9 @@ def tune_command(
     fit_p0: also fit diag(P0); model_params: e.g. ("c_cont", "d_cont") multipliers. theta:
     theta-method parameter of the transition (None: the estimator's implicit Euler; 0: the
     thesis's explicit Euler, much faster to compile). fit_r: False keeps R at the presets
-    (Q, P0 and model parameters are fitted). Returns the exit code.
+    (Q, P0 and model parameters are fitted). imu_mode: the estimator's use of the IMU samples
+    ("hold": the thesis's re-use at every step; "mask": each sample once, so the likelihood
+    counts each once); the file records it. Returns the exit code.
     """
     stream = sys.stdout if stream is None else stream
     err = sys.stderr
@@ -146,7 +149,7 @@ def tune_command(
                                       max_iter=base.max_iter)
     try:
         config = E.EstimatorConfig(model=model.upper(), meas=meas.upper(),
-                                   external_force=external_force, **cfg_kw)
+                                   external_force=external_force, imu_mode=imu_mode, **cfg_kw)
         need_truth = objective == "truth"
         t0 = time.perf_counter()
         tr_logs, src, tr_steps, tr_params = read_logs(logs, config, source, need_truth)

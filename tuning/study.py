@@ -30,6 +30,7 @@ written to ``OUT/study.json``, the fitted files to ``OUT/tuned_*.json``, the los
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 from typing import Sequence
@@ -115,12 +116,12 @@ def ratios(errors: dict[str, float], reference: dict[str, float]) -> dict[str, f
 
 
 def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorConfig,
-              label: str = "test") -> dict:
+              label: str = "test", tuned_config: E.EstimatorConfig | None = None) -> dict:
     """Filter ``paths`` with the presets and each tuned file, print and return the ratios:
     ``{"presets_rmse", "ratios", "per_log_score", "rmse"}`` (pooled over the logs)."""
     logs = [io.read_log(p, require_truth=True) for p in paths]  # read once, filtered often
     results = {"presets": filter_errors(logs, config)}
-    results.update({k: filter_errors(logs, config, t) for k, t in tuned.items()})
+    results.update({k: filter_errors(logs, tuned_config or config, t) for k, t in tuned.items()})
     base = pooled(results["presets"])
     table = {k: ratios(pooled(v), base) for k, v in results.items()}
     per_log = {k: {Path(p).stem: ratios(e, results["presets"][p])["score"]
@@ -139,13 +140,14 @@ def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorC
 
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
-            remat_chunk: int | None = 250, fit_r: bool = True) -> dict:
+            remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold") -> dict:
     """``jaxest tune`` on ``train`` with ``objective``: diagonal Q and R per plane from the
     SIM presets (and multipliers of ``model_params``); returns the written file's
     ``fitted_on`` record (losses, timing)."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
-                      model_params=tuple(model_params), fit_r=fit_r)
+                      model_params=tuple(model_params), fit_r=fit_r,
+                      imu_mode=imu_mode)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
     return output.read_params(out)["fitted_on"]
@@ -185,6 +187,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                          "presets' R")
     ap.add_argument("--no-vibration", action="store_true",
                     help="simulate the IMU without structural vibration (a diagnosis run)")
+    ap.add_argument("--imu-mode", default="hold", choices=("hold", "mask"),
+                    help="IMU use of the tuned estimators (the presets keep the thesis's hold)")
     ap.add_argument("--confirm", action="store_true",
                     help="also score the fits on the confirmation logs (CONFIRM)")
     ap.add_argument("--reuse", action="store_true",
@@ -209,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         if not (a.reuse and path.exists()):
             fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                     [m for m in a.model_params.split(",") if m],
-                    fit_r=name in a.fit_r.split(","))
+                    fit_r=name in a.fit_r.split(","), imu_mode=a.imu_mode)
         fits[name] = output.read_params(path)["fitted_on"]
         tuned[name] = pipeline.load_params(path)
     for k, f in fits.items():
@@ -220,7 +224,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     sets = {"test": test}
     if a.confirm:
         sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
-    scored = {k: score_set(paths, tuned, config, k) for k, paths in sets.items()}
+    tuned_config = dataclasses.replace(config, imu_mode=a.imu_mode)
+    scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
                "fit_r": a.fit_r, "batch_size": a.batch_size, "model_params": a.model_params,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
