@@ -1,7 +1,7 @@
 """Tuned versus hand-tuned: fit Q on simulated logs, judge it on other logs.
 
     python -m tuning.study [--out study] [--objectives truth,nll] [--confirm] [--fit-r truth]
-                           [--no-vibration] [--reuse] [--quick]
+                           [--no-vibration] [--imu-mode mask] [--reuse] [--quick]
 
 1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
