@@ -329,17 +329,12 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
         except Exception:  # noqa: BLE001  (an evaluation extra; never fails the log)
             errs = None
         if errs is not None:
-            more.append(f"  RMSE vs truth, filter : {_fmt_errors(errs.filter)}")
-            more.append(f"  RMSE vs truth, IMU only: {_fmt_errors(errs.imu)}")
+            more.append(f"  RMSE vs truth, filter : {pipeline.format_errors(errs.filter)}")
+            more.append(f"  RMSE vs truth, IMU only: {pipeline.format_errors(errs.imu)}")
         finish(Outcome(str(log), str(target), "diverged" if diverged else "done", text,
                        "diverged" if diverged else "ok", len(est.mean),
                        int(lg.skipped.get("/imu", 0)), int(lg.implausible.get("/imu", 0))), log,
                more)
-
-
-def _fmt_errors(errs: dict) -> str:
-    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
-    return "  ".join(f"{k}={errs[k]:.2e}" for k in keys)
 
 
 def _line(o: Outcome) -> str:

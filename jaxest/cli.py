@@ -79,11 +79,6 @@ def _progress():
                     TimeElapsedColumn(), transient=True)
 
 
-def _fmt_errors(errs: dict) -> str:
-    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
-    return "  ".join(f"{k}={errs[k]:.2e}" for k in keys)
-
-
 @app.command("filter")
 def filter_cmd(
     logs: List[Path] = typer.Argument(..., help="Input MCAP logs (LOG_FORMAT.md). Logs are filtered batch_size at a time as one vmap batch."),
@@ -320,8 +315,8 @@ def demo(
     pipeline.write_outputs(est_path, log, est)
     errs = pipeline.truth_errors(est, steps, log)
     typer.echo(f"filtered (KON, z_full, implicit Euler + Newton, SIM presets) -> {est_path}")
-    typer.echo(f"  RMSE vs truth, filter  : {_fmt_errors(errs.filter)}")
-    typer.echo(f"  RMSE vs truth, IMU only: {_fmt_errors(errs.imu)}")
+    typer.echo(f"  RMSE vs truth, filter  : {pipeline.format_errors(errs.filter)}")
+    typer.echo(f"  RMSE vs truth, IMU only: {pipeline.format_errors(errs.imu)}")
     lags = plots.plot_estimate(est_path, fig_path, log_path)
     typer.echo("  phase lag of the rate estimate: " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in lags.items()))
     typer.echo(f"plot written: {fig_path}  ({time.perf_counter() - t0:.1f} s in all)")

@@ -10,6 +10,7 @@ smoother runs backwards over the same chunks).
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import NamedTuple, Sequence
@@ -23,8 +24,6 @@ from jaxest.biped import estimator as E
 from jaxest.biped import imu as imu_mod
 from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
-import functools
-
 from jaxest.core import data as core_data
 from jaxest.core import diagnostics, ekf
 from jaxest.core import health as H
@@ -126,7 +125,7 @@ def params_from_log(
             raise ValueError(f"parameter file scales {name!r} but gives no model_paths entry")
         try:
             old = get_path(params, paths[name])
-        except (AttributeError, KeyError):
+        except ValueError:
             raise ValueError(f"parameter file scales {paths[name]!r}, which the estimator's "
                              "parameters do not have") from None
         params = set_path(params, paths[name], old * float(factor))
@@ -324,6 +323,12 @@ class Errors(NamedTuple):
 
     filter: dict
     imu: dict
+
+
+def format_errors(errs: dict) -> str:
+    """One line of an :class:`Errors` dict: ``phi_V=... phi_S=... ... v_S=...``."""
+    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
+    return "  ".join(f"{k}={errs[k]:.2e}" for k in keys)
 
 
 def truth_errors(est: LogEstimate, steps: Steps, log: io.Log) -> Errors | None:

@@ -46,6 +46,6 @@ __all__ = [
     "Parameterization", "Problem", "Theta", "biped_parameterization", "covariance",
     "diagonal_from_noise", "fit", "make_batch", "make_optimizer", "minibatch_indices",
     "negative_log_likelihood", "nees_objective", "nll_objective", "parameterization",
-    "rate_objective", "read_params", "relative_rmse_objective", "rmse_objective", "save_params", "scan_filter",
-    "schedule", "truth_objective", "valid_mask",
+    "rate_objective", "read_params", "relative_rmse_objective", "rmse_objective",
+    "save_params", "scan_filter", "schedule", "truth_objective", "valid_mask",
 ]

@@ -45,10 +45,12 @@ trading accuracy for it)."""
 def state_rmse(problem: O.Problem, theta, batch: O.Batch, states) -> dict[int, float]:
     """RMSE versus truth of the filter under ``theta`` on ``batch``, all logs pooled:
     ``{state index: RMSE}`` for ``states``."""
-    sq, _, ok = jax.jit(lambda th, b: O._truth_terms(problem, th, b, None, None))(theta, batch)
-    mse = np.sum(np.where(np.asarray(ok)[..., None], np.asarray(sq), 0.0), axis=(0, 1))
-    mse = mse / max(int(np.sum(ok)), 1)
-    return {int(i): float(np.sqrt(mse[i])) for i in states}
+    def mse(th, b):
+        sq, _, ok = O._truth_terms(problem, th, b, None, None)
+        return O.pooled_mse(sq, ok)
+
+    rmse = np.sqrt(np.asarray(jax.jit(mse)(theta, batch)))
+    return {int(i): float(rmse[i]) for i in states}
 
 
 def frozen_r_mask(m: int, components: Sequence[int] | None, fit_r: bool) -> np.ndarray | None:

@@ -221,12 +221,8 @@ def _ll_components(components: Sequence[int]):
         S = out.innovation_cov[c][:, c]
         keep = obs[:, None] & obs[None, :]
         S = jnp.where(keep, S, jnp.eye(c.shape[0]))
-        L = jnp.linalg.cholesky(S)
-        w = jax.scipy.linalg.solve_triangular(L, e, lower=True)
         n = jnp.sum(obs)
-        ll = -0.5 * (jnp.dot(w, w) + n * math.log(2 * math.pi)) - jnp.sum(
-            jnp.log(jnp.diagonal(L)))
-        return ll, n
+        return ekf.gaussian_log_likelihood(e, jnp.linalg.cholesky(S), n), n
 
     return per_step
 
@@ -301,13 +297,18 @@ def _truth_terms(problem, theta, batch, states, remat_chunk):
     return sq, q, ok
 
 
+def pooled_mse(sq: Array, ok: Array) -> Array:
+    """(k,) mean squared error per state over all logs' steps where ``ok`` (B, T); sq
+    (B, T, k) squared errors."""
+    return jnp.sum(jnp.where(ok[..., None], sq, 0.0), axis=(0, 1)) / jnp.maximum(jnp.sum(ok), 1)
+
+
 def weighted_rmse(sq: Array, ok: Array, weights: Array) -> Array:
     """sqrt(sum_i w_i MSE_i / sum_i w_i), MSE_i over the steps where ``ok`` (B, T).
 
     sq: (B, T, k) squared errors; weights (k,) (e.g. 1/scale_i^2 to make units comparable).
     """
-    cnt = jnp.maximum(jnp.sum(ok), 1)
-    mse = jnp.sum(jnp.where(ok[..., None], sq, 0.0), axis=(0, 1)) / cnt
+    mse = pooled_mse(sq, ok)
     w = jnp.asarray(weights, sq.dtype)
     return jnp.sqrt(jnp.sum(w * mse) / jnp.sum(w))
 
@@ -382,9 +383,7 @@ def relative_rmse_objective(
 
     def objective(theta: Theta, batch: Batch) -> Array:
         sq, q, ok = _truth_terms(problem, theta, batch, idx, remat_chunk)
-        cnt = jnp.maximum(jnp.sum(ok), 1)
-        mse = jnp.sum(jnp.where(ok[..., None], sq[..., jnp.asarray(idx)], 0.0), axis=(0, 1)) / cnt
-        loss = jnp.mean(jnp.sqrt(mse) / ref)
+        loss = jnp.mean(jnp.sqrt(pooled_mse(sq[..., jnp.asarray(idx)], ok)) / ref)
         if nees_weight:
             loss = loss + nees_weight * nees_calibration(q, ok, len(idx))
         return loss

@@ -140,17 +140,15 @@ def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorC
 
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
-            remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold") -> dict:
-    """``jaxest tune`` on ``train`` with ``objective``: diagonal Q and R per plane from the
-    SIM presets (and multipliers of ``model_params``); returns the written file's
-    ``fitted_on`` record (losses, timing)."""
+            remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold") -> None:
+    """``jaxest tune`` on ``train`` with ``objective``, writing ``out``: diagonal Q per plane
+    from the SIM presets, R too if ``fit_r``, and multipliers of ``model_params``."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
                       model_params=tuple(model_params), fit_r=fit_r,
                       imu_mode=imu_mode)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
-    return output.read_params(out)["fitted_on"]
 
 
 def plot_losses(fits: dict[str, dict], path: Path) -> None:

@@ -80,3 +80,14 @@ def stack_steps(logs: Sequence[Steps], length: int | None = None) -> tuple[Steps
     padded = [pad(s) for s in logs]
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *padded)
     return batch, jnp.asarray(lengths)
+
+
+def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
+    """Pad the leading (batch) axis of every leaf to a multiple of ``multiple`` by repeating
+    the last entry. Returns ``(padded, B)`` with B the original batch size."""
+    B = jax.tree_util.tree_leaves(tree)[0].shape[0]
+    pad = -B % multiple
+    if pad == 0:
+        return tree, B
+    idx = jnp.concatenate([jnp.arange(B), jnp.full((pad,), B - 1)])
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], tree), B

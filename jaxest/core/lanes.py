@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxest.core import smallmat as sm
+from jaxest.core.data import pad_batch
 from jaxest.core.ekf import _stack_result
 from jaxest.core.model import StateSpaceModel, observation_and_jacobians, transition_and_jacobians
 from jaxest.core.types import FilterResult, Gaussian, Noise, PyTree, StepOutput, Steps
@@ -131,21 +132,11 @@ def lane_filter(
     B = init.mean.shape[0]
     w = max(1, min(int(width), B))
     nb = -(-B // w)
-    pad = nb * w - B
-    idx = jnp.concatenate([jnp.arange(B), jnp.full((pad,), B - 1)]) if pad else None
-
-    def blocks(tree):
-        def f(a):
-            a = jnp.asarray(a)
-            a = a if idx is None else a[idx]
-            return a.reshape((nb, w) + a.shape[1:])
-        return jax.tree_util.tree_map(f, tree)
-
-    bp = blocks(params) if params_batched else params
-    args = (blocks(init), blocks(steps))
+    padded, _ = pad_batch((init, steps, params) if params_batched else (init, steps), w)
+    args = jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a).reshape((nb, w) + jnp.shape(a)[1:]), padded)
     if params_batched:
         run = lambda a: _lane_filter_block(model, a[2], noise, a[0], a[1], True)  # noqa: E731
-        args = args + (bp,)
     else:
         run = lambda a: _lane_filter_block(model, params, noise, a[0], a[1], False)  # noqa: E731
     out = jax.lax.map(run, args) if nb > 1 else jax.tree_util.tree_map(

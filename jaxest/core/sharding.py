@@ -17,9 +17,9 @@ from __future__ import annotations
 from typing import Sequence
 
 import jax
-import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxest.core.data import pad_batch  # noqa: F401  (part of this module's API)
 from jaxest.core.ekf import batch_filter
 from jaxest.core.model import StateSpaceModel
 from jaxest.core.types import FilterResult, Gaussian, Noise, PyTree, Steps
@@ -31,17 +31,6 @@ def log_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     """A 1-D mesh named ``"logs"`` over ``devices`` (default: all of ``jax.devices()``)."""
     devs = list(jax.devices() if devices is None else devices)
     return Mesh(devs, (AXIS,))
-
-
-def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
-    """Pad the leading (batch) axis of every leaf to a multiple of ``multiple`` by repeating
-    the last entry. Returns ``(padded, B)`` with B the original batch size."""
-    B = jax.tree_util.tree_leaves(tree)[0].shape[0]
-    pad = -B % multiple
-    if pad == 0:
-        return tree, B
-    idx = jnp.concatenate([jnp.arange(B), jnp.full((pad,), B - 1)])
-    return jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], tree), B
 
 
 def shard_batch(tree: PyTree, mesh: Mesh) -> PyTree:
