@@ -311,6 +311,9 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
         return
     for (log, target, lg, st, _pr, fp), est in zip(group, ests):
         meta = {**fp, "steps": str(len(est.mean)), "format": FORMAT}
+        notches = pipeline.imu_notches(lg, settings.config)
+        if notches is not None:
+            meta["imu_notch"] = notches
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
             pipeline.write_outputs(target, lg, est, metadata=meta)
@@ -324,6 +327,8 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
         more = [f"  preset {source}, Newton max {int(est.iterations.max())} it, converged "
                 f"{100 * float(np.mean(est.converged)):.1f} %, resets {int(est.reset.sum())}, "
                 f"loglik {float(np.nansum(est.log_likelihood)):.1f}"]
+        if notches is not None:
+            more.append(f"  IMU notches: {notches}")
         try:
             errs = pipeline.truth_errors(est, st, lg)
         except Exception:  # noqa: BLE001  (an evaluation extra; never fails the log)

@@ -79,6 +79,22 @@ def _progress():
                     TimeElapsedColumn(), transient=True)
 
 
+def _imu_settings(imu_mode: str | None, imu_notch: str | None, tuned: dict | None):
+    """The IMU mode and notch: as given, else the tuned file's (what it was fitted with), else
+    the thesis's (hold, no notch)."""
+    from jaxest.core.notch import parse_notch
+
+    fitted = (tuned or {}).get("config", {})
+    mode = imu_mode or fitted.get("imu_mode", "hold")
+    if mode not in ("hold", "mask"):
+        raise typer.BadParameter(f"{mode!r}: must be 'hold' or 'mask'", param_hint="--imu-mode")
+    try:
+        notch = parse_notch(imu_notch if imu_notch is not None else fitted.get("imu_notch"))
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--imu-notch")
+    return mode, notch
+
+
 @app.command("filter")
 def filter_cmd(
     logs: List[Path] = typer.Argument(..., help="Input MCAP logs (LOG_FORMAT.md). Logs are filtered batch_size at a time as one vmap batch."),
@@ -89,7 +105,8 @@ def filter_cmd(
     params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON from `jaxest tune`) instead of the presets."),
     smooth: bool = typer.Option(False, "--smooth", help="Also run the RTS smoother and write /smoothed."),
     theta: float = typer.Option(1.0, help="Theta method of the prediction: 0 explicit Euler (thesis), 0.5 trapezoid, 1 implicit Euler (default; Newton)."),
-    imu_mode: str = typer.Option("hold", help="'hold': re-use each IMU sample at every step (thesis), for at most 0.1 s; 'mask': use each sample once."),
+    imu_mode: Optional[str] = typer.Option(None, help="'hold': re-use each IMU sample at every step (thesis), for at most 0.1 s; 'mask': use each sample once. Default: the --params file's, else hold."),
+    imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (found per log and axis), or frequencies '18,31,52' [Hz]. Default: the --params file's, else off."),
     external_force: bool = typer.Option(False, help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension)."),
     reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension) or the filter diverges (non-finite state, covariance not positive definite)."),
     chunk: int = typer.Option(2048, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats)."),
@@ -109,21 +126,21 @@ def filter_cmd(
 
     if len(logs) > 1 and out.suffix == ".mcap":
         raise typer.BadParameter("with several logs, --out must be a folder", param_hint="--out")
-    if imu_mode not in ("hold", "mask"):
-        raise typer.BadParameter("must be 'hold' or 'mask'", param_hint="--imu-mode")
-    config = E.EstimatorConfig(
-        model=model.value, meas=meas.value,
-        theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9, max_iter=20),
-        imu_mode=imu_mode, external_force=external_force, reset=reset,
-    )
     tuned = pipeline.load_params(params) if params else None
     try:
         batch.check_tuned(tuned, str(params))
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--params")
+    imu_mode, notch = _imu_settings(imu_mode, imu_notch, tuned)
+    config = E.EstimatorConfig(
+        model=model.value, meas=meas.value,
+        theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9, max_iter=20),
+        imu_mode=imu_mode, external_force=external_force, reset=reset, imu_notch=notch,
+    )
     fitted = (tuned or {}).get("config", {})
     for key, value in (("model", model.value), ("meas", meas.value), ("theta", theta),
-                       ("imu_mode", imu_mode)):
+                       ("imu_mode", imu_mode),
+                       ("imu_notch", notch.describe() if notch else "off")):
         if key in fitted and fitted[key] != value:
             typer.echo(f"warning: {params} was fitted with {key}={fitted[key]!r}, this run uses "
                        f"{value!r}", err=True)
@@ -182,15 +199,19 @@ def evaluate(
     meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL or ACC."),
     params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON) instead of the presets."),
     theta: float = typer.Option(1.0, help="Theta method of the prediction (0 = the thesis's explicit Euler)."),
+    imu_mode: Optional[str] = typer.Option(None, help="hold or mask (default: the --params file's, else hold)."),
+    imu_notch: Optional[str] = typer.Option(None, help="off, auto or '18,31,52' [Hz] (default: the --params file's, else off)."),
 ) -> None:
     """Print a Markdown table of RMSE versus truth: the filter and the IMU alone, per plane."""
     from jaxest import io, pipeline
     from jaxest.biped import estimator as E
     from jaxest.core.theta import ThetaConfig
 
-    config = E.EstimatorConfig(model=model.value, meas=meas.value,
-                               theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9))
     tuned = pipeline.load_params(params) if params else None
+    imu_mode, notch = _imu_settings(imu_mode, imu_notch, tuned)
+    config = E.EstimatorConfig(model=model.value, meas=meas.value,
+                               theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9),
+                               imu_mode=imu_mode, imu_notch=notch)
     loaded = []
     for path in logs:
         try:
@@ -237,6 +258,8 @@ def tune(
     kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
     fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
+    imu_mode: str = typer.Option("hold", help="hold (thesis) or mask: each IMU sample used once, so the likelihood counts it once. Recorded in the file; `jaxest filter --params` uses it."),
+    imu_notch: str = typer.Option("off", help="off, auto or '18,31,52' [Hz]: notch the IMU's resonances ahead of the filter (recommended for the likelihood on a vibrating robot). Recorded in the file; `jaxest filter --params` uses it."),
 ) -> None:
     """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
     from tuning.cli import tune_command
@@ -247,7 +270,7 @@ def tune(
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
         theta=theta, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
-        fit_r=fit_r)
+        fit_r=fit_r, imu_mode=imu_mode, imu_notch=imu_notch)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)
 

@@ -25,7 +25,7 @@ from jaxest.biped import imu as imu_mod
 from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
 from jaxest.core import data as core_data
-from jaxest.core import diagnostics, ekf
+from jaxest.core import diagnostics, ekf, notch
 from jaxest.core import health as H
 from jaxest.core.paths import get_path, set_path
 from jaxest.core.smoother import boundary, rts_smoother
@@ -106,6 +106,17 @@ def _steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
         ft_mask=(log.ft_right_mask & log.ft_left_mask) if kms else None,
         g=float(log.robot.get("g", 9.81)),
     )
+
+
+def imu_notches(log: io.Log, config: E.EstimatorConfig) -> str | None:
+    """The notches ``config.imu_notch`` applies to this log's IMU, as one line of text
+    (:func:`jaxest.core.notch.describe`); None without notches."""
+    if config.imu_notch is None:
+        return None
+    imu = {"angular_velocity": log.imu_angular_velocity,
+           "linear_acceleration": log.imu_linear_acceleration}
+    _, used = notch.notch_imu(imu, log.imu_mask, log.t, config.imu_notch)
+    return notch.describe(used)
 
 
 def params_from_log(

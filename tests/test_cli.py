@@ -1,5 +1,6 @@
 """The command line end to end on the sample logs: filter, plot, evaluate, exit codes."""
 
+import json
 import logging
 from pathlib import Path
 
@@ -8,7 +9,10 @@ import pytest
 from typer.testing import CliRunner
 
 from jaxest import io, pipeline
+from jaxest.biped import estimator as E
 from jaxest.cli import app
+from jaxest.core.notch import NotchConfig
+from tuning.output import estimator_config_dict
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 runner = CliRunner()
@@ -111,3 +115,40 @@ def test_compiling_ahead_is_what_the_filter_then_runs(short_logs):
     assert np.all(np.isfinite(est.mean))
     big = [m for m in compiled if "XLA compilation" in m and ("filter" in m or "_lean" in m)]
     assert not big, big
+
+
+def _estimate_metadata(path) -> dict:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}["jaxest.estimate"]
+
+
+def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, tmp_path):
+    """--imu-notch auto notches the sample log's vibration and says so (this 1 s cut resolves
+    only the 52 Hz mode; the whole log's three are in tests/core/test_notch.py); a tuned file
+    fitted with notches brings them along; a bad spelling is refused with exit 2."""
+    out = tmp_path / "notched.mcap"
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--theta", "0",
+                            "--imu-notch", "auto"])
+    assert r.exit_code == 0, r.output
+    line = "angular_velocity 52 Hz; linear_acceleration 52 Hz"
+    assert f"IMU notches: {line}" in r.output
+    assert _estimate_metadata(out)["imu_notch"] == line
+    config = E.EstimatorConfig(imu_notch=NotchConfig(frequencies=(18.0, 31.0)))
+    noise = E.noise_preset("SIM", config)
+    tuned = {"version": 1, "config": estimator_config_dict(config, "SIM"),
+             "Q_diag": np.diag(noise.Q).tolist(), "R_diag": np.diag(noise.R).tolist()}
+    assert tuned["config"]["imu_notch"] == "18,31"
+    params = tmp_path / "tuned.json"
+    params.write_text(json.dumps(tuned))
+    out2 = tmp_path / "from_file.mcap"
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out2), "--theta", "0",
+                            "--params", str(params)])
+    assert r.exit_code == 0, r.output
+    assert _estimate_metadata(out2)["imu_notch"] == ("angular_velocity 18, 31 Hz; "
+                                                     "linear_acceleration 18, 31 Hz")
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(tmp_path / "x.mcap"),
+                            "--imu-notch", "fast"])
+    assert r.exit_code == 2 and "imu-notch" in r.output
+    assert not (tmp_path / "x.mcap").exists()

@@ -16,6 +16,7 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
+from jaxest.core.notch import parse_notch
 from jaxest.core.theta import ThetaConfig
 from tuning import objectives as O
 from tuning import output
@@ -114,6 +115,7 @@ def tune_command(
     warmup: int = 10,
     fit_r: bool = True,
     imu_mode: str = "hold",
+    imu_notch: str | None = None,
     patience: int | None = None,
     progress: bool | str = True,
     stream=None,
@@ -133,7 +135,9 @@ def tune_command(
     thesis's explicit Euler, much faster to compile). fit_r: False keeps R at the presets
     (Q, P0 and model parameters are fitted). imu_mode: the estimator's use of the IMU samples
     ("hold": the thesis's re-use at every step; "mask": each sample once, so the likelihood
-    counts each once); the file records it. Returns the exit code.
+    counts each once); imu_notch: ``None``/"off", "auto" or "18,31,52" [Hz]: notch the IMU's
+    resonances ahead of the filter (:mod:`jaxest.core.notch`). The file records both, and
+    ``jaxest filter --params`` applies them. Returns the exit code.
     """
     stream = sys.stdout if stream is None else stream
     err = sys.stderr
@@ -151,7 +155,8 @@ def tune_command(
                                       max_iter=base.max_iter)
     try:
         config = E.EstimatorConfig(model=model.upper(), meas=meas.upper(),
-                                   external_force=external_force, imu_mode=imu_mode, **cfg_kw)
+                                   external_force=external_force, imu_mode=imu_mode,
+                                   imu_notch=parse_notch(imu_notch), **cfg_kw)
         need_truth = objective == "truth"
         t0 = time.perf_counter()
         tr_logs, src, tr_steps, tr_params = read_logs(logs, config, source, need_truth)

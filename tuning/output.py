@@ -92,6 +92,7 @@ def estimator_config_dict(config: Any, source: str | None = None) -> dict:
     out = {"model": config.model, "meas": config.meas,
            "external_force": bool(config.external_force), "n": int(config.n),
            "m": int(config.m), "imu_mode": config.imu_mode,
+           "imu_notch": config.imu_notch.describe() if config.imu_notch else "off",
            "theta": float(config.theta.theta), "solver": config.theta.solver}
     if source is not None:
         out["source"] = source

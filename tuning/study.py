@@ -1,7 +1,8 @@
 """Tuned versus hand-tuned: fit Q on simulated logs, judge it on other logs.
 
     python -m tuning.study [--out study] [--objectives truth,nll] [--confirm] [--fit-r truth]
-                           [--no-vibration] [--imu-mode mask] [--reuse] [--quick]
+                           [--no-vibration] [--imu-mode mask] [--imu-notch auto] [--reuse]
+                           [--quick]
 
 1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
@@ -40,6 +41,7 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import io, pipeline, synthetic
 from jaxest.biped import estimator as E
+from jaxest.core.notch import parse_notch
 from tuning import output
 from tuning.cli import tune_command
 
@@ -118,9 +120,14 @@ def ratios(errors: dict[str, float], reference: dict[str, float]) -> dict[str, f
 def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorConfig,
               label: str = "test", tuned_config: E.EstimatorConfig | None = None) -> dict:
     """Filter ``paths`` with the presets and each tuned file, print and return the ratios:
-    ``{"presets_rmse", "ratios", "per_log_score", "rmse"}`` (pooled over the logs)."""
+    ``{"presets_rmse", "ratios", "per_log_score", "rmse"}`` (pooled over the logs).
+
+    With a ``tuned_config`` other than ``config``, the row ``presets+`` is the presets' noise
+    in the tuned estimators' configuration: what the configuration does without the fit."""
     logs = [io.read_log(p, require_truth=True) for p in paths]  # read once, filtered often
     results = {"presets": filter_errors(logs, config)}
+    if tuned_config is not None and tuned_config != config:
+        results["presets+"] = filter_errors(logs, tuned_config)
     results.update({k: filter_errors(logs, tuned_config or config, t) for k, t in tuned.items()})
     base = pooled(results["presets"])
     table = {k: ratios(pooled(v), base) for k, v in results.items()}
@@ -140,13 +147,14 @@ def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorC
 
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
-            remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold") -> None:
+            remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold",
+            imu_notch: str | None = None) -> None:
     """``jaxest tune`` on ``train`` with ``objective``, writing ``out``: diagonal Q per plane
     from the SIM presets, R too if ``fit_r``, and multipliers of ``model_params``."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
                       model_params=tuple(model_params), fit_r=fit_r,
-                      imu_mode=imu_mode)
+                      imu_mode=imu_mode, imu_notch=imu_notch)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
 
@@ -187,6 +195,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="simulate the IMU without structural vibration (a diagnosis run)")
     ap.add_argument("--imu-mode", default="hold", choices=("hold", "mask"),
                     help="IMU use of the tuned estimators (the presets keep the thesis's hold)")
+    ap.add_argument("--imu-notch", default="off",
+                    help="'auto' (or frequencies '18,31,52' Hz): the tuned estimators notch the "
+                         "IMU's resonances (jaxest.core.notch); the presets keep the thesis's "
+                         "raw IMU")
     ap.add_argument("--confirm", action="store_true",
                     help="also score the fits on the confirmation logs (CONFIRM)")
     ap.add_argument("--reuse", action="store_true",
@@ -211,7 +223,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         if not (a.reuse and path.exists()):
             fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                     [m for m in a.model_params.split(",") if m],
-                    fit_r=name in a.fit_r.split(","), imu_mode=a.imu_mode)
+                    fit_r=name in a.fit_r.split(","), imu_mode=a.imu_mode,
+                    imu_notch=a.imu_notch)
         fits[name] = output.read_params(path)["fitted_on"]
         tuned[name] = pipeline.load_params(path)
     for k, f in fits.items():
@@ -222,10 +235,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     sets = {"test": test}
     if a.confirm:
         sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
-    tuned_config = dataclasses.replace(config, imu_mode=a.imu_mode)
+    tuned_config = dataclasses.replace(config, imu_mode=a.imu_mode,
+                                       imu_notch=parse_notch(a.imu_notch))
     scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
-               "fit_r": a.fit_r, "batch_size": a.batch_size, "model_params": a.model_params,
+               "fit_r": a.fit_r, "imu_mode": a.imu_mode, "imu_notch": a.imu_notch,
+               "batch_size": a.batch_size, "model_params": a.model_params,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
     output.write_json_atomic(a.out / "study.json", summary)
     plot_losses(fits, a.out / "loss.png")

@@ -30,6 +30,9 @@ Variants (all static, in :class:`EstimatorConfig`):
   the COM, ``(F_y, F_x)`` in I, as a random-walk state.
 * ``reset``: automatic reset of x and P to the prior when the estimated COM height leaves the
   band ``planned height +- reset_tolerance`` (floating, or sinking into the ground).
+* ``imu_notch``: ``None`` (the thesis) or a :class:`~jaxest.core.notch.NotchConfig`: the
+  structure's resonances are removed from the gyro and accelerometer samples by causal
+  notches before the filter sees them (found per log and axis, or at fixed frequencies).
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from jaxest.biped import params as bparams
 from jaxest.biped.params import BipedParams
 from jaxest.core.data import make_steps
 from jaxest.core.model import StateSpaceModel
+from jaxest.core.notch import NotchConfig, notch_imu
 from jaxest.core.theta import ThetaConfig, ThetaInfo, theta_step
 from jaxest.core.types import Array, Gaussian, Noise, Steps
 
@@ -72,6 +76,7 @@ class EstimatorConfig:
     external_force: bool = False
     reset: bool = False
     reset_tolerance: float = 0.1
+    imu_notch: NotchConfig | None = None
 
     @property
     def n(self) -> int:
@@ -419,13 +424,17 @@ def prepare_steps(
     t, dt: (T,) step times and intervals [s].
 
     Each held or previous IMU sample is converted to I with the current step's torso yaw,
-    which expresses it in the current I (what eq. 3.39 asks for at a stance switch).
+    which expresses it in the current I (what eq. 3.39 asks for at a stance switch). With
+    ``config.imu_notch``, the gyro and accelerometer samples are notched first
+    (:func:`jaxest.core.notch.notch_imu`).
     """
     mask = np.asarray(imu_mask, bool)
     finite = np.all(np.isfinite(np.asarray(imu["orientation"])), -1) & np.all(
         np.isfinite(np.asarray(imu["linear_acceleration"])), -1) & np.all(
         np.isfinite(np.asarray(imu["angular_velocity"])), -1)
     mask = mask & finite
+    if config.imu_notch is not None:
+        imu, _ = notch_imu(imu, mask, np.asarray(t), config.imu_notch)
     last = _forward_fill_index(mask)
     prev = _previous_sample_index(mask, last, config.imu_mode == "hold")
 
