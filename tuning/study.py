@@ -199,6 +199,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="'auto' (or frequencies '18,31,52' Hz): the tuned estimators notch the "
                          "IMU's resonances (jaxest.core.notch); the presets keep the thesis's "
                          "raw IMU")
+    ap.add_argument("--train-add", action="append", default=[], metavar="SCENARIO:SEED",
+                    help="another training log (repeatable), e.g. inertia_1.5:112")
     ap.add_argument("--confirm", action="store_true",
                     help="also score the fits on the confirmation logs (CONFIRM)")
     ap.add_argument("--reuse", action="store_true",
@@ -207,6 +209,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="4 training logs of 1.5 s, 10 steps: a smoke run")
     a = ap.parse_args(argv)
     train_specs, test_specs = TRAIN, TEST
+    for spec in a.train_add:
+        name, _, seed = spec.partition(":")
+        if not seed.isdigit():
+            ap.error(f"--train-add {spec!r}: expected SCENARIO:SEED, e.g. inertia_1.5:112")
+        train_specs += ((name, int(seed)),)
     if a.quick:
         train_specs, a.train_duration, a.steps = TRAIN[:4], 1.5, 10
     config = E.EstimatorConfig()

@@ -13,8 +13,9 @@ cascade of causal second-order IIR notches (what flight controllers do with gyro
    ``min_bandwidth_bins`` spectral bins.
 2. :func:`notch_signal` -- the notches applied to a sample sequence, restarted after gaps, each
    segment started in the filters' steady state for its first sample (no start transient).
-3. :func:`notch_imu` -- both on the IMU's angular velocity and linear acceleration (per axis)
-   as the estimator receives them (aligned to the filter steps with a sample mask).
+3. :func:`notch_imu` -- both on the IMU's angular velocity and linear acceleration as the
+   estimator receives them (aligned to the filter steps with a sample mask); every axis of a
+   sensor gets the resonances found on any of its axes (:func:`merge_notches`).
 
 The notches are causal, so an estimate never uses future samples (as on the robot). A notch
 of bandwidth ``b`` at ``f0`` delays a component at ``f << f0`` by about
@@ -51,7 +52,11 @@ class NotchConfig:
     fmin:        [Hz] lowest frequency searched; below it is the gait's own motion
                  (steps at 1-2 Hz and their first harmonics).
     prominence:  peak power over the running-median floor needed to call it a resonance.
-    max_peaks:   most notches per channel (the most prominent are kept).
+    max_peaks:   most notches per axis (the most prominent are kept).
+    per_axis:    notch each axis at its own resonances only; by default every axis of a
+                 sensor is notched at all the resonances found on any of its axes (a
+                 structural mode shakes the IMU in several directions, and on one axis it
+                 may hide under the gait's impacts).
     resolution:  [Hz] target spectral resolution of the search (Welch segments of
                  fs/resolution samples, shortened to a quarter of the log).
     min_bandwidth_bins: narrowest notch, in spectral bins (a tone's Hann-window peak is 1.44
@@ -65,6 +70,7 @@ class NotchConfig:
     max_peaks: int = 4
     resolution: float = 0.5
     min_bandwidth_bins: float = 1.5
+    per_axis: bool = False
 
     def describe(self) -> str:
         """``"auto"`` or the fixed frequencies, comma-separated (the CLI's spelling)."""
@@ -192,17 +198,37 @@ def notch_imu(imu: dict, mask: np.ndarray, t: np.ndarray, config: NotchConfig
     out, used = dict(imu), {}
     for name in IMU_CHANNELS:
         values = np.array(imu[name], float)
-        per_axis = []
-        for axis in range(values.shape[1]):
-            x = values[mask, axis]
-            if config.frequencies:
-                notches = tuple(Notch(f, config.bandwidth) for f in config.frequencies)
-            else:
-                notches = find_resonances(x, fs, config)
-            values[mask, axis] = notch_signal(x, ts, notches)
-            per_axis.append(tuple(n for n in notches if 0.0 < n.frequency < 0.5 * fs))
-        out[name], used[name] = values, tuple(per_axis)
+        axes = range(values.shape[1])
+        if config.frequencies:
+            found = [tuple(Notch(f, config.bandwidth) for f in config.frequencies)] * len(axes)
+        else:
+            found = [find_resonances(values[mask, a], fs, config) for a in axes]
+            if not config.per_axis:
+                found = [merge_notches([n for ax in found for n in ax])] * len(axes)
+        for a, notches in zip(axes, found):
+            values[mask, a] = notch_signal(values[mask, a], ts, notches)
+        out[name] = values
+        used[name] = tuple(tuple(n for n in ax if 0.0 < n.frequency < 0.5 * fs) for ax in found)
     return out, used
+
+
+def merge_notches(notches: Sequence[Notch]) -> tuple[Notch, ...]:
+    """One notch per resonance: notches whose centres lie within half their widths of each
+    other (the same mode seen on several axes) become one, at the prominence-weighted mean
+    frequency with the largest width and prominence."""
+    merged: list[list[Notch]] = []
+    for n in sorted(notches, key=lambda n: n.frequency):
+        last = merged[-1] if merged else None
+        if last and n.frequency - last[-1].frequency <= 0.5 * max(n.bandwidth, last[-1].bandwidth):
+            last.append(n)
+        else:
+            merged.append([n])
+    out = []
+    for group in merged:
+        w = np.array([min(n.prominence, 1e12) for n in group])
+        f = float(np.sum(w * [n.frequency for n in group]) / np.sum(w))
+        out.append(Notch(f, max(n.bandwidth for n in group), max(n.prominence for n in group)))
+    return tuple(out)
 
 
 def describe(used: dict[str, tuple[tuple[Notch, ...], ...]]) -> str:

@@ -73,7 +73,7 @@ def test_samples_snapped_to_the_step_grid_keep_their_rate_and_only_samples_chang
     acc = np.full((T, 3), np.nan)
     acc[mask] = [0, 0, 9.81]
     imu = {"angular_velocity": gyro, "linear_acceleration": acc, "orientation": "passed"}
-    out, used = N.notch_imu(imu, mask, t, N.NotchConfig())
+    out, used = N.notch_imu(imu, mask, t, N.NotchConfig(per_axis=True))
     assert [len(a) for a in used["angular_velocity"]] == [0, 1, 0]
     assert abs(used["angular_velocity"][1][0].frequency - 31.0) < 0.1
     assert used["linear_acceleration"] == ((), (), ())
@@ -82,8 +82,21 @@ def test_samples_snapped_to_the_step_grid_keep_their_rate_and_only_samples_chang
     np.testing.assert_array_equal(out["angular_velocity"][mask, 0], gyro[mask, 0])
     np.testing.assert_allclose(out["linear_acceleration"][mask], acc[mask], atol=1e-12)
     assert "31 Hz" in N.describe(used) and "linear_acceleration none" in N.describe(used)
+    shared, used = N.notch_imu(imu, mask, t, N.NotchConfig())  # default: the sensor's modes
+    assert used["angular_velocity"] == (used["angular_velocity"][1],) * 3
+    np.testing.assert_array_equal(shared["angular_velocity"][mask, 1],
+                                  out["angular_velocity"][mask, 1])
+    assert not np.allclose(shared["angular_velocity"][mask, 0], gyro[mask, 0])
     fixed, used = N.notch_imu(imu, mask, t, N.NotchConfig(frequencies=(31.0, 120.0)))
     assert used["angular_velocity"][0] == (N.Notch(31.0, 2.0),)  # 120 Hz > Nyquist: dropped
+
+
+def test_merging_the_axes_modes_keeps_one_notch_per_resonance():
+    a, b = N.Notch(18.0, 1.0, 100.0), N.Notch(18.2, 1.5, 300.0)
+    (m,) = N.merge_notches([a, b])
+    assert m.frequency == pytest.approx(18.15) and m.bandwidth == 1.5 and m.prominence == 300.0
+    assert len(N.merge_notches([a, N.Notch(31.0, 1.0, 50.0), b])) == 2
+    assert N.merge_notches([]) == ()
 
 
 def test_parse_notch_spellings():

@@ -61,6 +61,7 @@ def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path)
     data = json.loads(out.read_text())
     assert data["version"] == 1
     assert data["config"]["model"] == "KON" and data["config"]["n"] == 12
+    assert data["config"]["imu_notch"] == "off" and data["config"]["imu_mode"] == "hold"
     fo = data["fitted_on"]
     assert fo["train"] == paths and fo["objective"] == "nll" and fo["steps"] == 3
     assert fo["final_train_loss"] < fo["initial_train_loss"]
@@ -76,6 +77,7 @@ def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path)
     # bad input gives exit code 2 and no file
     assert tune_command(paths, str(tmp_path / "x.json"), objective="bogus") == 2
     assert tune_command(paths, str(tmp_path / "x.json"), model_params=("no_such",)) == 2
+    assert tune_command(paths, str(tmp_path / "x.json"), imu_notch="fast") == 2
     assert tune_command([str(tmp_path / "missing.mcap")], str(tmp_path / "x.json")) == 2
     assert not (tmp_path / "x.json").exists()
 
