@@ -77,9 +77,11 @@ def read_logs(paths: Sequence[str], config: E.EstimatorConfig, source: str | Non
     return logs, src, steps, params
 
 
-def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool) -> O.Batch:
+def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
+              new_samples_only: bool = False) -> O.Batch:
     """The padded :class:`~tuning.objectives.Batch` of read logs (T a multiple of
-    ``remat_chunk``), with their truth when ``need_truth``."""
+    ``remat_chunk``), with their truth when ``need_truth``; ``new_samples_only``: the
+    likelihood scores only the steps where a new IMU sample arrived (its ``score_mask``)."""
     T = max(int(s.z.shape[0]) for s in steps)
     if remat_chunk:
         T = -(-T // remat_chunk) * remat_chunk
@@ -87,7 +89,9 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool) ->
     if need_truth:
         truth = [np.concatenate([lg.truth.x_V, lg.truth.x_S], axis=1) for lg in logs]
         mask = [np.asarray(lg.truth.mask, bool) for lg in logs]
-    return O.make_batch(steps, list(params), truth=truth, truth_mask=mask, length=T)
+    score = [np.asarray(lg.imu_mask, bool) for lg in logs] if new_samples_only else None
+    return O.make_batch(steps, list(params), truth=truth, truth_mask=mask, score_mask=score,
+                        length=T)
 
 
 def tune_command(
@@ -158,13 +162,16 @@ def tune_command(
                                    external_force=external_force, imu_mode=imu_mode,
                                    imu_notch=parse_notch(imu_notch), **cfg_kw)
         need_truth = objective == "truth"
+        # hold mode re-uses each IMU sample at every step until the next: the likelihood
+        # scores each sample once, at the step it arrived
+        new_only = objective == "nll" and config.imu_mode == "hold"
         t0 = time.perf_counter()
         tr_logs, src, tr_steps, tr_params = read_logs(logs, config, source, need_truth)
-        train = log_batch(tr_logs, tr_steps, tr_params, remat_chunk, need_truth)
+        train = log_batch(tr_logs, tr_steps, tr_params, remat_chunk, need_truth, new_only)
         vbatch = None
         if val:
             v_logs, _, v_steps, v_params = read_logs(val, config, source, need_truth)
-            vbatch = log_batch(v_logs, v_steps, v_params, remat_chunk, need_truth)
+            vbatch = log_batch(v_logs, v_steps, v_params, remat_chunk, need_truth, new_only)
         t_read = time.perf_counter() - t0
     except (OSError, ValueError) as exc:  # LogFormatError is a ValueError
         print(f"error: {exc}", file=err)
@@ -208,6 +215,8 @@ def tune_command(
                        config=output.estimator_config_dict(config, src[0]),
                        train=logs, val=val or (), objective=objective, result=res,
                        extra={"remat_chunk": remat_chunk, "batch_size": batch_size,
+                              "likelihood_scores": "new IMU samples" if new_only else
+                              ("every step" if objective == "nll" else None),
                               "learning_rate": lr, "seed": seed})
     times = res.step_time
     per_step = float(np.median(times[1:])) if times.size > 1 else float(times[0])

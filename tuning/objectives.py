@@ -46,6 +46,11 @@ class Batch(NamedTuple):
     truth:   (B, T, n_truth) true states (synthetic logs) or None; n_truth <= n, state i of
              the truth is state i of the filter.
     truth_mask: (B, T) bool, True where the truth is valid (None: all valid steps).
+    score_mask: (B, T) bool, the steps whose innovations the likelihood scores (None: every
+             step). For a sensor whose sample is held and re-used at the steps until the next
+             one (the biped's ``imu_mode="hold"``), the steps where a new sample arrived: a
+             held sample is not new data, and scoring it at every step would count it two
+             or three times.
     """
 
     steps: Steps
@@ -54,6 +59,7 @@ class Batch(NamedTuple):
     init: Gaussian | None = None
     truth: Array | None = None
     truth_mask: Array | None = None
+    score_mask: Array | None = None
 
 
 def make_batch(
@@ -63,6 +69,7 @@ def make_batch(
     init: Sequence[Gaussian] | Gaussian | None = None,
     truth: Sequence[Array] | None = None,
     truth_mask: Sequence[Array] | None = None,
+    score_mask: Sequence[Array] | None = None,
     length: int | None = None,
 ) -> Batch:
     """Pad and stack logs of unequal length into a :class:`Batch`.
@@ -70,7 +77,8 @@ def make_batch(
     steps: one :class:`Steps` per log (leading axis T_b). params: one params PyTree per log
     (a list) or one shared PyTree (broadcast to every log). init: per log Gaussians, one
     shared Gaussian, or None. truth: per log (T_b, n_truth) arrays; truth_mask per log (T_b,).
-    length: pad to this T (e.g. a multiple of ``remat_chunk``); default the longest log.
+    score_mask: per log (T_b,) bool (see :class:`Batch`). length: pad to this T (e.g. a
+    multiple of ``remat_chunk``); default the longest log.
     """
     batch_steps, lengths = core_data.stack_steps(list(steps), length=length)
     B, T = batch_steps.z.shape[:2]
@@ -88,17 +96,22 @@ def make_batch(
                           jnp.broadcast_to(init.cov, (B,) + init.cov.shape))
     else:
         init_b = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *init)
-    tr = tm = None
+    def pad(a, fill):
+        a = jnp.asarray(a)
+        return jnp.concatenate([a, jnp.full((T - a.shape[0],) + a.shape[1:], fill, a.dtype)])
+
+    tr = tm = sm = None
+    if score_mask is not None:
+        if len(score_mask) != B:
+            raise ValueError(f"got {len(score_mask)} score masks for {B} logs")
+        sm = jnp.stack([pad(jnp.asarray(x, bool), False) for x in score_mask])
     if truth is not None:
-        def pad(a, fill):
-            a = jnp.asarray(a)
-            return jnp.concatenate([a, jnp.full((T - a.shape[0],) + a.shape[1:], fill, a.dtype)])
 
         tr = jnp.stack([pad(jnp.asarray(x, jnp.float64), 0.0) for x in truth])
         if truth_mask is None:
             truth_mask = [jnp.ones(jnp.shape(x)[0], bool) for x in truth]
         tm = jnp.stack([pad(jnp.asarray(x, bool), False) for x in truth_mask])
-    return Batch(batch_steps, lengths, params_b, init_b, tr, tm)
+    return Batch(batch_steps, lengths, params_b, init_b, tr, tm, sm)
 
 
 def valid_mask(lengths: Array, T: int) -> Array:
@@ -240,11 +253,19 @@ def nll_objective(problem: Problem, *, components: Sequence[int] | None = None,
     also holds pseudo-measurements computed from the filter's own last estimate (the
     biped's z_full): their innovations are not independent of the state, and their
     likelihood grows without bound as their R shrinks. None: all components.
+    A batch with a ``score_mask`` scores only those steps (the filter still uses every
+    observed step).
     """
-    per_step = _ll_per_step if components is None else _ll_components(components)
 
     def objective(theta: Theta, batch: Batch) -> Array:
-        extra = None if components is None else batch.steps.mask
+        if components is None and batch.score_mask is None:
+            per_step, extra = _ll_per_step, None
+        else:
+            m = batch.steps.z.shape[-1]
+            per_step = _ll_components(list(range(m)) if components is None else components)
+            extra = batch.steps.mask
+            if batch.score_mask is not None:
+                extra = extra & batch.score_mask[..., None]
         ll, nobs = _batch_scan(problem, theta, batch, per_step, extra, remat_chunk)
         valid = valid_mask(batch.lengths, ll.shape[1])
         return -jnp.sum(jnp.where(valid, ll, 0.0)) / jnp.maximum(

@@ -65,6 +65,7 @@ def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path)
     fo = data["fitted_on"]
     assert fo["train"] == paths and fo["objective"] == "nll" and fo["steps"] == 3
     assert fo["final_train_loss"] < fo["initial_train_loss"]
+    assert fo["likelihood_scores"] == "new IMU samples"  # hold mode: each sample once
     # the pipeline reads it back
     tuned = pipeline.load_params(out)
     config = E.EstimatorConfig()

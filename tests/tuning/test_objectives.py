@@ -44,3 +44,28 @@ def test_likelihood_gradient_matches_finite_differences_and_both_apis_agree():
     obj = nll_objective(Problem(ex.LINEAR_MODEL, param))
     np.testing.assert_allclose(jax.jit(obj)(param.init(), batch), value_and_grad(theta)[0],
                                rtol=1e-12)
+
+
+def test_score_mask_scores_only_its_steps_while_the_filter_uses_every_step():
+    """A held sensor: each sample is re-used at the next two steps. With the score mask of the
+    new-sample steps, the likelihood is the sum of those steps' log-densities from the same
+    filter run over the number of their components; an all-True mask changes nothing."""
+    from jaxest.core import ekf
+
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(3), n=2, m=2, p=1)
+    noise = noise._replace(Q=jnp.diag(jnp.diag(noise.Q)), R=jnp.diag(jnp.diag(noise.R)))
+    steps = [ex.simulate_linear(k, params, noise, prior, 90)[0]
+             for k in jax.random.split(jax.random.PRNGKey(4), 2)]
+    held = [s._replace(z=jnp.repeat(s.z[::3], 3, axis=0)) for s in steps]  # new every 3rd
+    new = np.zeros(90, bool)
+    new[::3] = True
+    param = parameterization(noise)
+    obj = jax.jit(nll_objective(Problem(ex.LINEAR_MODEL, param)))
+    plain = make_batch(held, params, init=prior)
+    scored = make_batch(held, params, init=prior, score_mask=[new, new])
+    every = make_batch(held, params, init=prior, score_mask=[np.ones(90, bool)] * 2)
+    np.testing.assert_allclose(obj(param.init(), every), obj(param.init(), plain), rtol=1e-12)
+    runs = [ekf.filter(ex.LINEAR_MODEL, params, noise, prior, s) for s in held]
+    want = -sum(float(jnp.sum(r.log_likelihood[new])) for r in runs) / (2 * 30 * 2)
+    np.testing.assert_allclose(obj(param.init(), scored), want, rtol=1e-10)
+    assert abs(want - float(obj(param.init(), plain))) > 1e-3
