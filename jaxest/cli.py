@@ -259,7 +259,7 @@ def tune(
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
     fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
     imu_mode: str = typer.Option("hold", help="hold (thesis) or mask: each IMU sample used once, so the likelihood counts it once. Recorded in the file; `jaxest filter --params` uses it."),
-    imu_notch: str = typer.Option("off", help="off, auto or '18,31,52' [Hz]: notch the IMU's resonances ahead of the filter (recommended for the likelihood on a vibrating robot). Recorded in the file; `jaxest filter --params` uses it."),
+    imu_notch: str = typer.Option("auto", help="auto (default), off or '18,31,52' [Hz]: notch the IMU's structural resonances ahead of the filter, found per log (none found: nothing changes). The likelihood cannot fit R to a resonance. Recorded in the file; `jaxest filter --params` applies it."),
 ) -> None:
     """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
     from tuning.cli import tune_command

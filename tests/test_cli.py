@@ -152,3 +152,16 @@ def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, t
                             "--imu-notch", "fast"])
     assert r.exit_code == 2 and "imu-notch" in r.output
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_tune_passes_its_imu_options_and_notches_by_default(monkeypatch, tmp_path):
+    import tuning.cli
+
+    seen = {}
+    monkeypatch.setattr(tuning.cli, "tune_command", lambda logs, out, **kw: seen.update(kw) or 0)
+    r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json")])
+    assert r.exit_code == 0, r.output
+    assert seen["imu_notch"] == "auto" and seen["imu_mode"] == "hold"
+    r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
+                            "--imu-notch", "off", "--imu-mode", "mask"])
+    assert r.exit_code == 0 and seen["imu_notch"] == "off" and seen["imu_mode"] == "mask"
