@@ -106,7 +106,7 @@ def filter_cmd(
     smooth: bool = typer.Option(False, "--smooth", help="Also run the RTS smoother and write /smoothed."),
     theta: float = typer.Option(1.0, help="Theta method of the prediction: 0 explicit Euler (thesis), 0.5 trapezoid, 1 implicit Euler (default; Newton)."),
     imu_mode: Optional[str] = typer.Option(None, help="'hold': re-use each IMU sample at every step (thesis), for at most 0.1 s; 'mask': use each sample once. Default: the --params file's, else hold."),
-    imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (found per log and axis), or frequencies '18,31,52' [Hz]. Default: the --params file's, else off."),
+    imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (found per log), or frequencies '18,31,52' [Hz]. Default: the --params file's, else off."),
     external_force: bool = typer.Option(False, help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension)."),
     reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension) or the filter diverges (non-finite state, covariance not positive definite)."),
     chunk: int = typer.Option(2048, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats)."),
@@ -258,19 +258,24 @@ def tune(
     kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
     fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
-    imu_mode: str = typer.Option("hold", help="hold (thesis) or mask: each IMU sample used once, so the likelihood counts it once. Recorded in the file; `jaxest filter --params` uses it."),
+    imu_mode: str = typer.Option("hold", help="hold (thesis: each IMU sample re-used at every step until the next; the likelihood scores it once) or mask (the filter uses each sample once). Recorded in the file; `jaxest filter --params` uses it."),
+    model_uncertainty: Optional[List[str]] = typer.Option(None, "--model-uncertainty", help="NAME=FACTOR (repeatable), e.g. theta_S=2: also filter every training log with that model parameter times FACTOR and times 1/FACTOR, so that the fit allows for model errors of that size (names as for --model-param)."),
     imu_notch: str = typer.Option("auto", help="auto (default), off or '18,31,52' [Hz]: notch the IMU's structural resonances ahead of the filter, found per log (none found: nothing changes). The likelihood cannot fit R to a resonance. Recorded in the file; `jaxest filter --params` applies it."),
 ) -> None:
     """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
-    from tuning.cli import tune_command
+    from tuning.cli import parse_uncertainty, tune_command
 
+    try:
+        uncertainty = parse_uncertainty(model_uncertainty or ())
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--model-uncertainty")
     code = tune_command(
         [str(p) for p in logs], str(out), model=model.value, meas=meas.value, objective=objective,
         steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
         theta=theta, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
-        fit_r=fit_r, imu_mode=imu_mode, imu_notch=imu_notch)
+        fit_r=fit_r, imu_mode=imu_mode, imu_notch=imu_notch, model_uncertainty=uncertainty)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)
 

@@ -154,7 +154,7 @@ def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, t
     assert not (tmp_path / "x.mcap").exists()
 
 
-def test_tune_passes_its_imu_options_and_notches_by_default(monkeypatch, tmp_path):
+def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monkeypatch, tmp_path):
     import tuning.cli
 
     seen = {}
@@ -165,3 +165,10 @@ def test_tune_passes_its_imu_options_and_notches_by_default(monkeypatch, tmp_pat
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--imu-notch", "off", "--imu-mode", "mask"])
     assert r.exit_code == 0 and seen["imu_notch"] == "off" and seen["imu_mode"] == "mask"
+    assert seen["model_uncertainty"] == {}
+    r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
+                            "--model-uncertainty", "theta_S=2", "--model-uncertainty", "m=1.2"])
+    assert r.exit_code == 0 and seen["model_uncertainty"] == {"theta_S": 2.0, "m": 1.2}
+    r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
+                            "--model-uncertainty", "theta_S"])
+    assert r.exit_code == 2 and "NAME=FACTOR" in r.output

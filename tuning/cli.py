@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import jax
 import numpy as np
@@ -17,11 +17,12 @@ import jaxest  # noqa: F401  (float64)
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
 from jaxest.core.notch import parse_notch
+from jaxest.core.paths import get_path, set_path
 from jaxest.core.theta import ThetaConfig
 from tuning import objectives as O
 from tuning import output
 from tuning.fit import FitConfig, fit
-from tuning.params import biped_parameterization
+from tuning.params import BIPED_MODEL_PATHS, biped_parameterization
 
 OBJECTIVES = ("nll", "truth", "rate")
 
@@ -77,6 +78,50 @@ def read_logs(paths: Sequence[str], config: E.EstimatorConfig, source: str | Non
     return logs, src, steps, params
 
 
+def with_model_uncertainty(logs, steps, params, uncertainty: Mapping[str, float]):
+    """Each log once more per (parameter, factor f) of ``uncertainty`` and direction: filtered
+    with that model parameter times f and times 1/f, so that the likelihood sees model errors
+    of the stated size (one parameter at a time: 1 + 2 k copies of every log for k entries).
+
+    uncertainty: short names of :data:`tuning.params.BIPED_MODEL_PATHS` (or dotted paths into
+    ``EstimatorParams``) to factors > 1. Returns the lists extended.
+
+    Raises:
+        ValueError: an unknown parameter or a factor that is not above 1.
+    """
+    out_logs, out_steps, out_params = list(logs), list(steps), list(params)
+    for name, f in uncertainty.items():
+        if not (np.isfinite(f) and f > 1.0):
+            raise ValueError(f"model uncertainty {name}={f!r}: the factor must be above 1")
+        path = BIPED_MODEL_PATHS.get(name, name)
+        for lg, st, pr in zip(logs, steps, params):
+            try:
+                value = get_path(pr, path)
+            except ValueError:
+                raise ValueError(f"unknown model parameter {name!r} in the model uncertainty; "
+                                 f"use one of {', '.join(BIPED_MODEL_PATHS)}") from None
+            for g in (f, 1.0 / f):
+                out_logs.append(lg)
+                out_steps.append(st)
+                out_params.append(set_path(pr, path, value * g))
+    return out_logs, out_steps, out_params
+
+
+def parse_uncertainty(items: Sequence[str]) -> dict[str, float]:
+    """``["theta_S=2", ...]`` (the CLI's ``--model-uncertainty``) as ``{name: factor}``."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ValueError(f"--model-uncertainty {item!r}: expected NAME=FACTOR, e.g. "
+                             "theta_S=2")
+    return out
+
+
 def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
               new_samples_only: bool = False) -> O.Batch:
     """The padded :class:`~tuning.objectives.Batch` of read logs (T a multiple of
@@ -120,6 +165,7 @@ def tune_command(
     fit_r: bool = True,
     imu_mode: str = "hold",
     imu_notch: str | None = None,
+    model_uncertainty: Mapping[str, float] | None = None,
     patience: int | None = None,
     progress: bool | str = True,
     stream=None,
@@ -138,10 +184,13 @@ def tune_command(
     theta-method parameter of the transition (None: the estimator's implicit Euler; 0: the
     thesis's explicit Euler, much faster to compile). fit_r: False keeps R at the presets
     (Q, P0 and model parameters are fitted). imu_mode: the estimator's use of the IMU samples
-    ("hold": the thesis's re-use at every step; "mask": each sample once, so the likelihood
-    counts each once); imu_notch: ``None``/"off", "auto" or "18,31,52" [Hz]: notch the IMU's
+    ("hold": the thesis's re-use at every step, where the likelihood scores each sample at
+    the step it arrived; "mask": the filter uses each sample once); imu_notch: ``None``/"off", "auto" or "18,31,52" [Hz]: notch the IMU's
     resonances ahead of the filter (:mod:`jaxest.core.notch`). The file records both, and
-    ``jaxest filter --params`` applies them. Returns the exit code.
+    ``jaxest filter --params`` applies them. model_uncertainty: ``{name: factor}``, fit on
+    every training log also filtered with that model parameter scaled by the factor and its
+    inverse (:func:`with_model_uncertainty`), so that the fit allows for model errors of
+    that size. Returns the exit code.
     """
     stream = sys.stdout if stream is None else stream
     err = sys.stderr
@@ -167,6 +216,10 @@ def tune_command(
         new_only = objective == "nll" and config.imu_mode == "hold"
         t0 = time.perf_counter()
         tr_logs, src, tr_steps, tr_params = read_logs(logs, config, source, need_truth)
+        base_params = tr_params[0]
+        if model_uncertainty:
+            tr_logs, tr_steps, tr_params = with_model_uncertainty(
+                tr_logs, tr_steps, tr_params, model_uncertainty)
         train = log_batch(tr_logs, tr_steps, tr_params, remat_chunk, need_truth, new_only)
         vbatch = None
         if val:
@@ -184,7 +237,7 @@ def tune_command(
     components = SENSOR_COMPONENTS.get(config.meas) if objective == "nll" else None
     frozen_r = frozen_r_mask(config.m, components, fit_r)
     try:
-        param = biped_parameterization(config, noise0, tr_params[0], kind=kind,
+        param = biped_parameterization(config, noise0, base_params, kind=kind,
                                        share_planes=share_planes, fit_P0=fit_p0,
                                        model_params=tuple(model_params), frozen_r=frozen_r)
     except ValueError as exc:
@@ -217,6 +270,7 @@ def tune_command(
                        extra={"remat_chunk": remat_chunk, "batch_size": batch_size,
                               "likelihood_scores": "new IMU samples" if new_only else
                               ("every step" if objective == "nll" else None),
+                              "model_uncertainty": dict(model_uncertainty or {}),
                               "learning_rate": lr, "seed": seed})
     times = res.step_time
     per_step = float(np.median(times[1:])) if times.size > 1 else float(times[0])
@@ -224,7 +278,9 @@ def tune_command(
     def fmt(a, b):
         return f"{a:.6g} -> {b:.6g}" if b is not None else f"{a:.6g}"
 
-    print(f"tuned {len(logs)} log(s), {int(train.steps.z.shape[1])} steps each (padded), "
+    copies = (f" ({len(tr_logs)} filter runs with the model uncertainty)"
+              if model_uncertainty else "")
+    print(f"tuned {len(logs)} log(s){copies}, {int(train.steps.z.shape[1])} steps each (padded), "
           f"objective {objective}, {res.step} optimiser steps"
           + (" (stopped early)" if res.stopped_early else ""), file=stream)
     print(f"  train loss {fmt(res.initial_train_loss, res.final_train_loss)}", file=stream)

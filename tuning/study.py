@@ -2,7 +2,8 @@
 
     python -m tuning.study [--out study] [--objectives truth,nll] [--confirm] [--fit-r truth]
                            [--no-vibration] [--imu-mode mask] [--imu-notch auto] [--meas ACC]
-                           [--train-add SCENARIO:SEED] [--reuse] [--quick]
+                           [--train-add SCENARIO:SEED] [--model-uncertainty NAME=F,..]
+                           [--reuse] [--quick]
 
 1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
@@ -43,7 +44,7 @@ from jaxest import io, pipeline, synthetic
 from jaxest.biped import estimator as E
 from jaxest.core.notch import parse_notch
 from tuning import output
-from tuning.cli import tune_command
+from tuning.cli import parse_uncertainty, tune_command
 
 TRAIN: tuple[tuple[str, int], ...] = (
     ("walk", 101), ("step_in_place", 103), ("curve", 104), ("push_x_50", 105),
@@ -148,13 +149,15 @@ def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorC
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
             remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold",
-            imu_notch: str | None = None, meas: str = "FULL") -> None:
+            imu_notch: str | None = None, meas: str = "FULL",
+            model_uncertainty: dict[str, float] | None = None) -> None:
     """``jaxest tune`` on ``train`` with ``objective``, writing ``out``: diagonal Q per plane
     from the SIM presets, R too if ``fit_r``, and multipliers of ``model_params``."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
                       model_params=tuple(model_params), fit_r=fit_r,
-                      imu_mode=imu_mode, imu_notch=imu_notch, meas=meas)
+                      imu_mode=imu_mode, imu_notch=imu_notch, meas=meas,
+                      model_uncertainty=model_uncertainty)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
 
@@ -205,6 +208,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                          "raw IMU")
     ap.add_argument("--train-add", action="append", default=[], metavar="SCENARIO:SEED",
                     help="another training log (repeatable), e.g. inertia_1.5:112")
+    ap.add_argument("--model-uncertainty", default="",
+                    help="NAME=FACTOR,... e.g. theta_V=2,theta_S=2: the fits also filter every "
+                         "training log with each parameter times FACTOR and 1/FACTOR")
     ap.add_argument("--confirm", action="store_true",
                     help="also score the fits on the confirmation logs (CONFIRM)")
     ap.add_argument("--reuse", action="store_true",
@@ -235,7 +241,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
             fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                     [m for m in a.model_params.split(",") if m],
                     fit_r=name in a.fit_r.split(","), imu_mode=a.imu_mode,
-                    imu_notch=a.imu_notch, meas=a.meas)
+                    imu_notch=a.imu_notch, meas=a.meas,
+                    model_uncertainty=parse_uncertainty([u for u in
+                                                         a.model_uncertainty.split(",") if u]))
         fits[name] = output.read_params(path)["fitted_on"]
         tuned[name] = pipeline.load_params(path)
     for k, f in fits.items():
@@ -251,6 +259,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
                "fit_r": a.fit_r, "imu_mode": a.imu_mode, "imu_notch": a.imu_notch, "meas": a.meas,
+               "model_uncertainty": a.model_uncertainty,
                "batch_size": a.batch_size, "model_params": a.model_params,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
     output.write_json_atomic(a.out / "study.json", summary)

@@ -137,3 +137,25 @@ def test_truth_objective_smoke_fit_on_a_simulated_walk(tmp_path):
     assert fo["objective"] == "truth"
     assert np.isfinite(fo["initial_train_loss"])
     assert fo["final_train_loss"] < fo["initial_train_loss"]
+
+
+def test_model_uncertainty_adds_each_log_with_the_parameter_scaled_both_ways():
+    from tuning.cli import parse_uncertainty, with_model_uncertainty
+
+    p = E.default_params()
+    logs, steps, params = with_model_uncertainty(["a", "b"], ["sa", "sb"], [p, p],
+                                                 {"theta_S": 2.0, "m": 1.5})
+    assert logs == ["a", "b"] + ["a", "a", "b", "b"] * 2
+    assert steps == ["sa", "sb"] + ["sa", "sa", "sb", "sb"] * 2
+    th = [float(q.biped.robot.theta_S) / float(p.biped.robot.theta_S) for q in params]
+    m = [float(q.biped.robot.m) / float(p.biped.robot.m) for q in params]
+    np.testing.assert_allclose(th, [1, 1, 2, 0.5, 2, 0.5, 1, 1, 1, 1])
+    np.testing.assert_allclose(m, [1, 1, 1, 1, 1, 1, 1.5, 1 / 1.5, 1.5, 1 / 1.5])
+    assert parse_uncertainty(["theta_S=2", " m = 1.5"]) == {"theta_S": 2.0, "m": 1.5}
+    for bad in ("theta_S", "=2", "theta_S=x"):
+        with pytest.raises(ValueError, match="NAME=FACTOR"):
+            parse_uncertainty([bad])
+    with pytest.raises(ValueError, match="above 1"):
+        with_model_uncertainty(["a"], ["s"], [p], {"m": 0.5})
+    with pytest.raises(ValueError, match="unknown model parameter"):
+        with_model_uncertainty(["a"], ["s"], [p], {"inertia": 2.0})
