@@ -185,8 +185,9 @@ def tune_command(
     thesis's explicit Euler, much faster to compile). fit_r: False keeps R at the presets
     (Q, P0 and model parameters are fitted). imu_mode: the estimator's use of the IMU samples
     ("hold": the thesis's re-use at every step, where the likelihood scores each sample at
-    the step it arrived; "mask": the filter uses each sample once); imu_notch: ``None``/"off", "auto" or "18,31,52" [Hz]: notch the IMU's
-    resonances ahead of the filter (:mod:`jaxest.core.notch`). The file records both, and
+    the step it arrived; "mask": the filter uses each sample once). imu_notch: ``None`` or
+    "off", "auto" or "18,31,52" [Hz]: notch the IMU's resonances ahead of the filter
+    (:mod:`jaxest.core.notch`). The file records both, and
     ``jaxest filter --params`` applies them. model_uncertainty: ``{name: factor}``, fit on
     every training log also filtered with that model parameter scaled by the factor and its
     inverse (:func:`with_model_uncertainty`), so that the fit allows for model errors of

@@ -32,7 +32,7 @@ Variants (all static, in :class:`EstimatorConfig`):
   band ``planned height +- reset_tolerance`` (floating, or sinking into the ground).
 * ``imu_notch``: ``None`` (the thesis) or a :class:`~jaxest.core.notch.NotchConfig`: the
   structure's resonances are removed from the gyro and accelerometer samples by causal
-  notches before the filter sees them (found per log and axis, or at fixed frequencies).
+  notches before the filter sees them (found per log, or at fixed frequencies).
 """
 
 from __future__ import annotations
