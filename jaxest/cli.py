@@ -244,7 +244,7 @@ def tune(
     out: Path = typer.Option(..., "--out", "-o", help="Tuned parameters (versioned JSON) for `jaxest filter --params`."),
     model: ModelChoice = typer.Option(ModelChoice.KON, help="KON or KMS."),
     meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL or ACC."),
-    objective: str = typer.Option("nll", help="nll: innovation likelihood (no truth needed); truth: mean RMSE of phi, z, dphi and v per plane relative to the presets' on the training logs, plus a small NEES term (synthetic logs); rate: smooth rate trend with small phase lag."),
+    objective: str = typer.Option("nll", help="nll: innovation likelihood of the IMU's inclinations and rates (no truth needed); nll_all: of every component of z, with the covariance that z_full's integrated heights and velocities have (no truth needed); truth: mean RMSE of phi, z, dphi and v per plane relative to the presets' on the training logs, plus a small NEES term (synthetic logs); rate: smooth rate trend with small phase lag."),
     steps: int = typer.Option(200, help="Optimisation steps (Adam)."),
     val: Optional[List[Path]] = typer.Option(None, "--val", help="Validation logs (early stopping, best-parameter choice)."),
     lr: float = typer.Option(0.05, help="Peak learning rate (log-parameters)."),

@@ -24,7 +24,8 @@ from tuning import output
 from tuning.fit import FitConfig, fit
 from tuning.params import BIPED_MODEL_PATHS, biped_parameterization
 
-OBJECTIVES = ("nll", "truth", "rate")
+OBJECTIVES = ("nll", "nll_all", "truth", "rate")
+LIKELIHOODS = ("nll", "nll_all")
 
 SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "v_V": 5,
                                  "phi_S": 6, "z_S": 7, "dphi_S": 9, "v_S": 11}
@@ -175,7 +176,8 @@ def tune_command(
 
     logs / val: MCAP logs (LOG_FORMAT.md) for training / validation (early stopping with
     ``patience``). model, meas, external_force: the estimator variant. objective: "nll"
-    (innovation likelihood, any log), "truth" (weighted RMSE + NEES calibration, synthetic
+    (innovation likelihood of the sensor components, any log), "nll_all" (of every
+    component, with :func:`tuning.objectives.estimate_aware_innovation_cov`), "truth" (weighted RMSE + NEES calibration, synthetic
     logs with /truth), "rate" (smooth, low-lag rotation rate). steps, lr, batch_size, seed,
     warmup: the optimiser. resume / checkpoint: npz checkpoint to continue from / to write.
     remat_chunk: steps per rematerialised chunk (long logs). source: "SIM"/"REAL" presets
@@ -214,7 +216,7 @@ def tune_command(
         need_truth = objective == "truth"
         # hold mode re-uses each IMU sample at every step until the next: the likelihood
         # scores each sample once, at the step it arrived
-        new_only = objective == "nll" and config.imu_mode == "hold"
+        new_only = objective in LIKELIHOODS and config.imu_mode == "hold"
         t0 = time.perf_counter()
         tr_logs, src, tr_steps, tr_params = read_logs(logs, config, source, need_truth)
         base_params = tr_params[0]
@@ -245,8 +247,9 @@ def tune_command(
         print(f"error: {exc}", file=err)
         return 2
     problem = O.Problem(E.make_model(config), param, E.initial_belief)
-    if objective == "nll":
-        obj = O.nll_objective(problem, components=components, remat_chunk=remat_chunk)
+    if objective in LIKELIHOODS:
+        obj = O.nll_objective(problem, components=components, remat_chunk=remat_chunk,
+                              estimate_aware=objective == "nll_all")
     elif objective == "truth":
         # relative to the presets' own errors on the training logs: unit-free, 1 at the start
         reference = state_rmse(problem, param.init(), train, SCORED_STATES.values())
@@ -270,7 +273,7 @@ def tune_command(
                        train=logs, val=val or (), objective=objective, result=res,
                        extra={"remat_chunk": remat_chunk, "batch_size": batch_size,
                               "likelihood_scores": "new IMU samples" if new_only else
-                              ("every step" if objective == "nll" else None),
+                              ("every step" if objective in LIKELIHOODS else None),
                               "model_uncertainty": dict(model_uncertainty or {}),
                               "learning_rate": lr, "seed": seed})
     times = res.step_time

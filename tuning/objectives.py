@@ -27,7 +27,7 @@ from jax.scipy.linalg import cho_factor, cho_solve
 
 from jaxest.core import ekf
 from jaxest.core import data as core_data
-from jaxest.core.model import StateSpaceModel
+from jaxest.core.model import StateSpaceModel, observation_and_jacobians
 from jaxest.core.types import Array, Gaussian, PyTree, StepOutput, Steps
 from tuning.params import DiagonalNoise, Parameterization, Theta
 
@@ -178,8 +178,10 @@ def scan_filter(
     per_step: Callable[[Gaussian, StepOutput, PyTree], PyTree],
     extra: PyTree = None,
     remat_chunk: int | None = None,
+    context: bool = False,
 ) -> PyTree:
-    """Run the EKF over one log, keeping only ``per_step(posterior, out, extra_row)``.
+    """Run the EKF over one log, keeping only ``per_step(posterior, out, extra_row)``
+    (with ``context``: ``per_step(posterior, out, extra_row, StepContext(...))``).
 
     steps: Steps with leading axis T; extra: PyTree with leading axis T (e.g. the truth) or
     None. Returns the stacked per-step outputs (leading axis T). With ``remat_chunk = c``
@@ -192,6 +194,9 @@ def scan_filter(
     def body(belief, xs):
         row, ex = xs
         posterior, out = ekf.step(model, params, noise, belief, row)
+        if context:
+            return posterior, per_step(posterior, out, ex,
+                                       StepContext(model, params, noise, belief, row))
         return posterior, per_step(posterior, out, ex)
 
     if remat_chunk is None or remat_chunk >= T:
@@ -212,11 +217,23 @@ def scan_filter(
     return jax.tree_util.tree_map(lambda a: a.reshape((n_chunks * c,) + a.shape[2:])[:T], ys)
 
 
+class StepContext(NamedTuple):
+    """What a per-step function may need besides the step's outputs: the model, its params
+    and noise, the previous posterior (``prior``) and the step's data row (before the model's
+    ``prepare_update``)."""
+
+    model: StateSpaceModel
+    params: PyTree
+    noise: PyTree
+    prior: Gaussian
+    row: Steps
+
+
 def _batch_scan(problem: Problem, theta: Theta, batch: Batch, per_step, extra,
-                remat_chunk: int | None):
+                remat_chunk: int | None, context: bool = False):
     noise, params, init = _tuned(problem, theta, batch)
     run = lambda p, i, s, e: scan_filter(problem.model, p, noise, i, s, per_step, e,  # noqa
-                                         remat_chunk)
+                                         remat_chunk, context)
     return jax.vmap(run)(params, init, batch.steps, extra)
 
 
@@ -225,23 +242,71 @@ def _ll_per_step(posterior: Gaussian, out: StepOutput, _) -> tuple[Array, Array]
     return out.log_likelihood, out.num_observed
 
 
+def _marginal_ll(e: Array, S: Array, mask_row: Array, c: Array) -> tuple[Array, Array]:
+    """log N(e[c]; 0, S[c, c]) over the observed components among ``c``, and their number."""
+    obs = mask_row[c]
+    e = jnp.where(obs, e[c], 0.0)
+    keep = obs[:, None] & obs[None, :]
+    S = jnp.where(keep, S[c][:, c], jnp.eye(c.shape[0]))
+    n = jnp.sum(obs)
+    return ekf.gaussian_log_likelihood(e, jnp.linalg.cholesky(S), n), n
+
+
 def _ll_components(components: Sequence[int]):
     c = jnp.asarray(components)
 
     def per_step(posterior: Gaussian, out: StepOutput, mask_row: Array):
-        obs = mask_row[c]
-        e = jnp.where(obs, out.innovation[c], 0.0)
-        S = out.innovation_cov[c][:, c]
-        keep = obs[:, None] & obs[None, :]
-        S = jnp.where(keep, S, jnp.eye(c.shape[0]))
-        n = jnp.sum(obs)
-        return ekf.gaussian_log_likelihood(e, jnp.linalg.cholesky(S), n), n
+        return _marginal_ll(out.innovation, out.innovation_cov, mask_row, c)
+
+    return per_step
+
+
+def estimate_aware_innovation_cov(out: StepOutput, ctx: StepContext) -> Array:
+    """(m, m) covariance of the innovation given the past when z is built from the previous
+    estimate (a model with ``prepare_update``, e.g. the biped's z_full).
+
+    With ``G = dz/dx_prev`` (autodiff of ``prepare_update``), ``A`` the transition Jacobian,
+    ``H`` the observation Jacobian and ``P`` the previous posterior covariance, the innovation
+    is ``e = (G - H A) d + H w + v`` for the previous estimate's error ``d ~ N(0, P)``, so
+
+        S* = (G - H A) P (G - H A)^T + H (P_pred - A P A^T) H^T + R.
+
+    For a sensor, ``G = 0`` and ``S*`` is the filter's ``H P_pred H^T + R``. For z_full's
+    heights and velocities, which are the previous estimate plus integrated IMU
+    accelerations, the previous estimate's error cancels (``G ~ H A``), and ``S*`` is what
+    the new accelerometer samples and the model's error over the step add, not the filter's
+    ``H P_pred H^T + R``. Rows of unobserved components are left as they are (the caller
+    masks them).
+    """
+    model, params, noise, prior, row = ctx
+    prior, _ = ekf.apply_reset(model, params, prior, row)
+    x_pred, P_pred = out.predicted
+
+    def prepared_z(x_prev):
+        return ekf.prepare_row(model, params, x_prev, x_pred, row).z
+
+    G = jax.jacfwd(prepared_z)(prior.mean)
+    u = ekf.prepare_row(model, params, prior.mean, x_pred, row).u
+    _, H, V = observation_and_jacobians(model, params, x_pred, u, row.t, noise.R.shape[-1])
+    Rk = noise.R if V is None else V @ noise.R @ V.T
+    A = out.transition_jacobian
+    M = G - H @ A
+    W = P_pred - A @ prior.cov @ A.T  # the process noise as the prediction added it
+    S = M @ prior.cov @ M.T + H @ W @ H.T + Rk
+    return 0.5 * (S + S.T)
+
+
+def _ll_estimate_aware(components: Sequence[int]):
+    c = jnp.asarray(components)
+
+    def per_step(posterior: Gaussian, out: StepOutput, mask_row: Array, ctx: StepContext):
+        return _marginal_ll(out.innovation, estimate_aware_innovation_cov(out, ctx), mask_row, c)
 
     return per_step
 
 
 def nll_objective(problem: Problem, *, components: Sequence[int] | None = None,
-                  remat_chunk: int | None = None) -> Objective:
+                  remat_chunk: int | None = None, estimate_aware: bool = False) -> Objective:
     """Innovation negative log-likelihood per observed measurement component.
 
     ``-sum_{b,k valid} log N(e_k; 0, S_k) / sum_{b,k valid} num_observed_k`` [nats per
@@ -251,22 +316,27 @@ def nll_objective(problem: Problem, *, components: Sequence[int] | None = None,
     components: score only these measurement components (the marginal of the innovation,
     ``log N(e_k[c]; 0, S_k[c, c])``), e.g. the real sensors of a measurement vector that
     also holds pseudo-measurements computed from the filter's own last estimate (the
-    biped's z_full): their innovations are not independent of the state, and their
-    likelihood grows without bound as their R shrinks. None: all components.
+    biped's z_full): with the filter's ``S_k`` their innovations are not independent of the
+    state, and their likelihood grows without bound as their R shrinks. None: all components.
+    estimate_aware: use :func:`estimate_aware_innovation_cov` as ``S_k`` instead, the
+    covariance such pseudo-measurements' innovations do have; then all of them can be scored.
     A batch with a ``score_mask`` scores only those steps (the filter still uses every
     observed step).
     """
 
     def objective(theta: Theta, batch: Batch) -> Array:
-        if components is None and batch.score_mask is None:
+        m = batch.steps.z.shape[-1]
+        comps = list(range(m)) if components is None else components
+        if estimate_aware:
+            per_step, extra = _ll_estimate_aware(comps), batch.steps.mask
+        elif components is None and batch.score_mask is None:
             per_step, extra = _ll_per_step, None
         else:
-            m = batch.steps.z.shape[-1]
-            per_step = _ll_components(list(range(m)) if components is None else components)
-            extra = batch.steps.mask
-            if batch.score_mask is not None:
-                extra = extra & batch.score_mask[..., None]
-        ll, nobs = _batch_scan(problem, theta, batch, per_step, extra, remat_chunk)
+            per_step, extra = _ll_components(comps), batch.steps.mask
+        if extra is not None and batch.score_mask is not None:
+            extra = extra & batch.score_mask[..., None]
+        ll, nobs = _batch_scan(problem, theta, batch, per_step, extra, remat_chunk,
+                               context=estimate_aware)
         valid = valid_mask(batch.lengths, ll.shape[1])
         return -jnp.sum(jnp.where(valid, ll, 0.0)) / jnp.maximum(
             jnp.sum(jnp.where(valid, nobs, 0)), 1)

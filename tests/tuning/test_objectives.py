@@ -69,3 +69,44 @@ def test_score_mask_scores_only_its_steps_while_the_filter_uses_every_step():
     want = -sum(float(jnp.sum(r.log_likelihood[new])) for r in runs) / (2 * 30 * 2)
     np.testing.assert_allclose(obj(param.init(), scored), want, rtol=1e-10)
     assert abs(want - float(obj(param.init(), plain))) > 1e-3
+
+
+def test_estimate_aware_likelihood_of_an_integrated_increment_sensor_is_exact():
+    """A random walk x_k = x_{k-1} + w, w ~ N(0, q), observed only through a sensor of its
+    increments d_k = x_k - x_{k-1} + v, v ~ N(0, r), turned into a position measurement from
+    the previous estimate, z_k = x_est_{k-1} + d_k (what z_full does with the accelerometer).
+    Its innovation is d_k itself, N(0, q + r) whatever P is: the estimate-aware likelihood is
+    exactly that, while the filter's S = P_pred + r is not; for a model without the hook the
+    estimate-aware likelihood is the plain one."""
+    from jaxest.core import StateSpaceModel, make_steps
+    from jaxest.core.types import Noise
+
+    q, r, T = 0.04, 0.01, 200
+    rng = np.random.default_rng(0)
+    x = np.cumsum(np.sqrt(q) * rng.normal(size=T + 1))
+    d = np.diff(x) + np.sqrt(r) * rng.normal(size=T)
+
+    def prepare(p, x_prev, x_pred, row):
+        return row._replace(z=x_prev + row.u)
+
+    model = StateSpaceModel(lambda p, x, u, t, dt: x, lambda p, x, u, t: x,
+                            prepare_update=prepare)
+    steps = make_steps(jnp.zeros((T, 1)), u=jnp.asarray(d)[:, None], dt=1.0)
+    noise = Noise(jnp.array([[q]]), jnp.array([[r]]))
+    param = parameterization(noise)
+    prior = Gaussian(jnp.zeros(1), jnp.eye(1))
+    batch = make_batch([steps], None, init=prior)
+    aware = nll_objective(Problem(model, param), estimate_aware=True)
+    want = 0.5 * np.mean(d**2 / (q + r) + np.log(2 * np.pi * (q + r)))
+    np.testing.assert_allclose(aware(param.init(), batch), want, rtol=1e-12)
+    plain = nll_objective(Problem(model, param))
+    assert abs(float(plain(param.init(), batch)) - want) > 0.01  # S = P_pred + r is wrong
+    # without prepare_update (a linear system): the same number as the plain likelihood
+    params, noise2, prior2 = ex.random_linear_system(jax.random.PRNGKey(5), n=2, m=2, p=1)
+    noise2 = noise2._replace(Q=jnp.diag(jnp.diag(noise2.Q)), R=jnp.diag(jnp.diag(noise2.R)))
+    st = ex.simulate_linear(jax.random.PRNGKey(6), params, noise2, prior2, 100)[0]
+    p2 = parameterization(noise2)
+    b2 = make_batch([st], params, init=prior2)
+    np.testing.assert_allclose(
+        nll_objective(Problem(ex.LINEAR_MODEL, p2), estimate_aware=True)(p2.init(), b2),
+        nll_objective(Problem(ex.LINEAR_MODEL, p2))(p2.init(), b2), rtol=1e-10)
