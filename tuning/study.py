@@ -15,11 +15,14 @@
    P0 (the estimate does not change), so fitting R only adds freedom to overfit; it keeps the
    presets' R. Per objective:
    * ``nll``: the innovation likelihood alone (no truth: what a user does on real logs);
+   * ``nll_all``: the estimate-aware likelihood of every component (no truth either);
    * ``truth``: the mean over phi, dphi, z and the horizontal velocity of each plane of the
      RMSE against ``/truth`` divided by the presets' RMSE on the training set (the score
      below, on the training logs), plus a small NEES calibration term.
 3. Filters the test set with the presets and with each fitted file (KON, z_full, implicit
-   Euler with Newton: the estimator's defaults) and prints the RMSE ratios to the presets;
+   Euler with Newton: the estimator's defaults, or the ``--meas``, ``--imu-mode`` and
+   ``--imu-notch`` chosen for the fits; ``presets+`` is then the presets in that
+   configuration) and prints the RMSE ratios to the presets;
    with ``--confirm`` also the confirmation set (:data:`CONFIRM`).
 
 The score is the issue's: for phi, dphi, z and the horizontal velocity, the RMSE over the
