@@ -3,7 +3,7 @@
     python -m tuning.study [--out study] [--objectives truth,nll] [--confirm] [--fit-r truth]
                            [--no-vibration] [--imu-mode mask] [--imu-notch auto] [--meas ACC]
                            [--train-add SCENARIO:SEED] [--model-uncertainty NAME=F,..]
-                           [--reuse] [--quick]
+                           [--external-force] [--reuse] [--quick]
 
 1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
@@ -153,14 +153,15 @@ def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Pa
             batch_size: int | None = None, model_params: Sequence[str] = (),
             remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold",
             imu_notch: str | None = None, meas: str = "FULL",
-            model_uncertainty: dict[str, float] | None = None) -> None:
+            model_uncertainty: dict[str, float] | None = None,
+            external_force: bool = False) -> None:
     """``jaxest tune`` on ``train`` with ``objective``, writing ``out``: diagonal Q per plane
     from the SIM presets, R too if ``fit_r``, and multipliers of ``model_params``."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
                       model_params=tuple(model_params), fit_r=fit_r,
                       imu_mode=imu_mode, imu_notch=imu_notch, meas=meas,
-                      model_uncertainty=model_uncertainty)
+                      model_uncertainty=model_uncertainty, external_force=external_force)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
 
@@ -205,6 +206,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     help="measurement model of the tuned estimators (the presets keep the "
                          "thesis's z_full); under z_acc every component is sensor data, so "
                          "the likelihood scores and fits all of R")
+    ap.add_argument("--external-force", action="store_true",
+                    help="the tuned estimators carry the thesis's external-force states (ch. 5)")
     ap.add_argument("--imu-notch", default="off",
                     help="'auto' (or frequencies '18,31,52' Hz): the tuned estimators notch the "
                          "IMU's resonances (jaxest.core.notch); the presets keep the thesis's "
@@ -246,7 +249,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     fit_r=name in a.fit_r.split(","), imu_mode=a.imu_mode,
                     imu_notch=a.imu_notch, meas=a.meas,
                     model_uncertainty=parse_uncertainty([u for u in
-                                                         a.model_uncertainty.split(",") if u]))
+                                                         a.model_uncertainty.split(",") if u]),
+                    external_force=a.external_force)
         fits[name] = output.read_params(path)["fitted_on"]
         tuned[name] = pipeline.load_params(path)
     for k, f in fits.items():
@@ -258,11 +262,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if a.confirm:
         sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
     tuned_config = dataclasses.replace(config, imu_mode=a.imu_mode, meas=a.meas,
+                                       external_force=a.external_force,
                                        imu_notch=parse_notch(a.imu_notch))
     scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
                "fit_r": a.fit_r, "imu_mode": a.imu_mode, "imu_notch": a.imu_notch, "meas": a.meas,
                "model_uncertainty": a.model_uncertainty,
+               "external_force": a.external_force,
                "batch_size": a.batch_size, "model_params": a.model_params,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
     output.write_json_atomic(a.out / "study.json", summary)
