@@ -79,20 +79,22 @@ def _progress():
                     TimeElapsedColumn(), transient=True)
 
 
-def _imu_settings(imu_mode: str | None, imu_notch: str | None, tuned: dict | None):
-    """The IMU mode and notch: as given, else the tuned file's (what it was fitted with), else
-    the thesis's (hold, no notch)."""
+def _fitted_settings(imu_mode: str | None, imu_notch: str | None, external_force: bool | None,
+                     tuned: dict | None):
+    """The IMU mode, notch and external-force extension: as given, else the tuned file's (what
+    it was fitted with), else the thesis's (hold, no notch, no extension)."""
     from jaxest.core.notch import parse_notch
 
     fitted = (tuned or {}).get("config", {})
     mode = imu_mode or fitted.get("imu_mode", "hold")
+    ext = bool(fitted.get("external_force", False)) if external_force is None else external_force
     if mode not in ("hold", "mask"):
         raise typer.BadParameter(f"{mode!r}: must be 'hold' or 'mask'", param_hint="--imu-mode")
     try:
         notch = parse_notch(imu_notch if imu_notch is not None else fitted.get("imu_notch"))
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--imu-notch")
-    return mode, notch
+    return mode, notch, ext
 
 
 @app.command("filter")
@@ -107,7 +109,7 @@ def filter_cmd(
     theta: float = typer.Option(1.0, help="Theta method of the prediction: 0 explicit Euler (thesis), 0.5 trapezoid, 1 implicit Euler (default; Newton)."),
     imu_mode: Optional[str] = typer.Option(None, help="'hold': re-use each IMU sample at every step (thesis), for at most 0.1 s; 'mask': use each sample once. Default: the --params file's, else hold."),
     imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (found per log), or frequencies '18,31,52' [Hz]. Default: the --params file's, else off."),
-    external_force: bool = typer.Option(False, help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension)."),
+    external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension). Default: the --params file's, else off."),
     reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension) or the filter diverges (non-finite state, covariance not positive definite)."),
     chunk: int = typer.Option(2048, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats)."),
     batch_size: int = typer.Option(8, min=1, help="Logs read, filtered and written at a time (memory ~ batch_size logs)."),
@@ -131,7 +133,8 @@ def filter_cmd(
         batch.check_tuned(tuned, str(params))
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--params")
-    imu_mode, notch = _imu_settings(imu_mode, imu_notch, tuned)
+    imu_mode, notch, external_force = _fitted_settings(imu_mode, imu_notch, external_force,
+                                                       tuned)
     config = E.EstimatorConfig(
         model=model.value, meas=meas.value,
         theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9, max_iter=20),
@@ -140,7 +143,8 @@ def filter_cmd(
     fitted = (tuned or {}).get("config", {})
     for key, value in (("model", model.value), ("meas", meas.value), ("theta", theta),
                        ("imu_mode", imu_mode),
-                       ("imu_notch", notch.describe() if notch else "off")):
+                       ("imu_notch", notch.describe() if notch else "off"),
+                       ("external_force", external_force)):
         if key in fitted and fitted[key] != value:
             typer.echo(f"warning: {params} was fitted with {key}={fitted[key]!r}, this run uses "
                        f"{value!r}", err=True)
@@ -201,6 +205,7 @@ def evaluate(
     theta: float = typer.Option(1.0, help="Theta method of the prediction (0 = the thesis's explicit Euler)."),
     imu_mode: Optional[str] = typer.Option(None, help="hold or mask (default: the --params file's, else hold)."),
     imu_notch: Optional[str] = typer.Option(None, help="off, auto or '18,31,52' [Hz] (default: the --params file's, else off)."),
+    external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states (default: the --params file's, else off)."),
 ) -> None:
     """Print a Markdown table of RMSE versus truth: the filter and the IMU alone, per plane."""
     from jaxest import io, pipeline
@@ -208,10 +213,12 @@ def evaluate(
     from jaxest.core.theta import ThetaConfig
 
     tuned = pipeline.load_params(params) if params else None
-    imu_mode, notch = _imu_settings(imu_mode, imu_notch, tuned)
+    imu_mode, notch, external_force = _fitted_settings(imu_mode, imu_notch, external_force,
+                                                       tuned)
     config = E.EstimatorConfig(model=model.value, meas=meas.value,
                                theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9),
-                               imu_mode=imu_mode, imu_notch=notch)
+                               imu_mode=imu_mode, imu_notch=notch,
+                               external_force=external_force)
     loaded = []
     for path in logs:
         try:
@@ -259,6 +266,7 @@ def tune(
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
     fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
     imu_mode: str = typer.Option("hold", help="hold (thesis: each IMU sample re-used at every step until the next; the likelihood scores it once) or mask (the filter uses each sample once). Recorded in the file; `jaxest filter --params` uses it."),
+    external_force: bool = typer.Option(False, "--external-force", help="Fit the estimator with the thesis's external-force states (ch. 5): an unknown horizontal force at the COM as a random walk, whose Q is fitted too. Recorded in the file; `jaxest filter --params` uses it."),
     model_uncertainty: Optional[List[str]] = typer.Option(None, "--model-uncertainty", help="NAME=FACTOR (repeatable), e.g. theta_S=2: also filter every training log with that model parameter times FACTOR and times 1/FACTOR, so that the fit allows for model errors of that size (names as for --model-param)."),
     imu_notch: str = typer.Option("auto", help="auto (default), off or '18,31,52' [Hz]: notch the IMU's structural resonances ahead of the filter, found per log (none found: nothing changes). The likelihood cannot fit R to a resonance. Recorded in the file; `jaxest filter --params` applies it."),
 ) -> None:
@@ -275,7 +283,8 @@ def tune(
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
         theta=theta, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
-        fit_r=fit_r, imu_mode=imu_mode, imu_notch=imu_notch, model_uncertainty=uncertainty)
+        fit_r=fit_r, imu_mode=imu_mode, imu_notch=imu_notch, model_uncertainty=uncertainty,
+        external_force=external_force)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)
 

@@ -127,7 +127,8 @@ def _estimate_metadata(path) -> dict:
 def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, tmp_path):
     """--imu-notch auto notches the sample log's vibration and says so (this 1 s cut resolves
     only the 52 Hz mode; the whole log's three are in tests/core/test_notch.py); a tuned file
-    fitted with notches brings them along; a bad spelling is refused with exit 2."""
+    fitted with notches and the external-force states brings both along; a bad spelling is
+    refused with exit 2."""
     out = tmp_path / "notched.mcap"
     r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--theta", "0",
                             "--imu-notch", "auto"])
@@ -135,7 +136,8 @@ def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, t
     line = "angular_velocity 52 Hz; linear_acceleration 52 Hz"
     assert f"IMU notches: {line}" in r.output
     assert _estimate_metadata(out)["imu_notch"] == line
-    config = E.EstimatorConfig(imu_notch=NotchConfig(frequencies=(18.0, 31.0)))
+    config = E.EstimatorConfig(imu_notch=NotchConfig(frequencies=(18.0, 31.0)),
+                               external_force=True)
     noise = E.noise_preset("SIM", config)
     tuned = {"version": 1, "config": estimator_config_dict(config, "SIM"),
              "Q_diag": np.diag(noise.Q).tolist(), "R_diag": np.diag(noise.R).tolist()}
@@ -148,6 +150,7 @@ def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, t
     assert r.exit_code == 0, r.output
     assert _estimate_metadata(out2)["imu_notch"] == ("angular_velocity 18, 31 Hz; "
                                                      "linear_acceleration 18, 31 Hz")
+    assert "/external_force" in pipeline.read_topics(out2, ["/external_force"])  # from the file
     r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(tmp_path / "x.mcap"),
                             "--imu-notch", "fast"])
     assert r.exit_code == 2 and "imu-notch" in r.output
@@ -162,9 +165,11 @@ def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monk
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json")])
     assert r.exit_code == 0, r.output
     assert seen["imu_notch"] == "auto" and seen["imu_mode"] == "hold"
+    assert seen["external_force"] is False
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
-                            "--imu-notch", "off", "--imu-mode", "mask"])
+                            "--imu-notch", "off", "--imu-mode", "mask", "--external-force"])
     assert r.exit_code == 0 and seen["imu_notch"] == "off" and seen["imu_mode"] == "mask"
+    assert seen["external_force"] is True
     assert seen["model_uncertainty"] == {}
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--model-uncertainty", "theta_S=2", "--model-uncertainty", "m=1.2"])
