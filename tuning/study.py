@@ -3,7 +3,7 @@
     python -m tuning.study [--out study] [--objectives truth,nll] [--confirm] [--fit-r truth]
                            [--no-vibration] [--imu-mode mask] [--imu-notch auto] [--meas ACC]
                            [--train-add SCENARIO:SEED] [--model-uncertainty NAME=F,..]
-                           [--external-force] [--reuse] [--quick]
+                           [--external-force] [--final] [--reuse] [--quick]
 
 1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
@@ -23,7 +23,8 @@
    Euler with Newton: the estimator's defaults, or the ``--meas``, ``--imu-mode`` and
    ``--imu-notch`` chosen for the fits; ``presets+`` is then the presets in that
    configuration) and prints the RMSE ratios to the presets;
-   with ``--confirm`` also the confirmation set (:data:`CONFIRM`).
+   with ``--confirm`` also the confirmation set (:data:`CONFIRM`), with ``--final`` the final
+   hold-out set (:data:`FINAL`).
 
 The score is the issue's: for phi, dphi, z and the horizontal velocity, the RMSE over the
 test set (all logs pooled) averaged over the two planes and divided by the presets'; then
@@ -69,6 +70,14 @@ CONFIRM: tuple[tuple[str, int], ...] = (
 """(scenario, seed) of the confirmation logs (``--confirm``): fixed after the study's design
 choices had been made on the test set, to check them on logs that influenced none of them
 (a lateral push, and parameter errors of other sizes)."""
+
+FINAL: tuple[tuple[str, int], ...] = (
+    ("walk", 401), ("curve", 402), ("step_in_place", 403), ("push_x_75", 404),
+    ("push_y_100", 405), ("mass_1.2", 406), ("inertia_1.25", 407), ("contact_0.7", 408),
+)
+"""(scenario, seed) of the final hold-out logs (``--final``, 6 s each): fixed after every
+design choice had been made on the test and confirmation sets, and long enough for the
+pushes, which start at 4.0 s (the 2 s and 4 s logs of the other sets end before them)."""
 
 QUANTITIES: dict[str, tuple[str, str]] = {
     "phi": ("phi_V", "phi_S"), "dphi": ("dphi_V", "dphi_S"),
@@ -219,6 +228,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                          "training log with each parameter times FACTOR and 1/FACTOR")
     ap.add_argument("--confirm", action="store_true",
                     help="also score the fits on the confirmation logs (CONFIRM)")
+    ap.add_argument("--final", action="store_true",
+                    help="also score the fits on the final hold-out logs (FINAL, 6 s)")
+    ap.add_argument("--final-duration", type=float, default=6.0, help="[s] per final log")
     ap.add_argument("--reuse", action="store_true",
                     help="use OUT/tuned_<objective>.json where it exists instead of fitting")
     ap.add_argument("--quick", action="store_true",
@@ -261,6 +273,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     sets = {"test": test}
     if a.confirm:
         sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
+    if a.final:
+        sets["final"] = simulate_set(a.out / "logs", FINAL, a.final_duration, vib)
     tuned_config = dataclasses.replace(config, imu_mode=a.imu_mode, meas=a.meas,
                                        external_force=a.external_force,
                                        imu_notch=parse_notch(a.imu_notch))
