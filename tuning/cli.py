@@ -177,8 +177,8 @@ def tune_command(
     logs / val: MCAP logs (LOG_FORMAT.md) for training / validation (early stopping with
     ``patience``). model, meas, external_force: the estimator variant. objective: "nll"
     (innovation likelihood of the sensor components, any log), "nll_all" (of every
-    component, with :func:`tuning.objectives.estimate_aware_innovation_cov`), "truth" (weighted RMSE + NEES calibration, synthetic
-    logs with /truth), "rate" (smooth, low-lag rotation rate). steps, lr, batch_size, seed,
+    component, with :func:`tuning.objectives.estimate_aware_innovation_cov`), "truth"
+    (weighted RMSE + NEES calibration, synthetic logs with /truth), "rate" (smooth, low-lag rotation rate). steps, lr, batch_size, seed,
     warmup: the optimiser. resume / checkpoint: npz checkpoint to continue from / to write.
     remat_chunk: steps per rematerialised chunk (long logs). source: "SIM"/"REAL" presets
     (default from the log). kind: "diag" or "cholesky"; share_planes: one block for V and S;

@@ -280,8 +280,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                                        imu_notch=parse_notch(a.imu_notch))
     scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
-               "fit_r": a.fit_r, "imu_mode": a.imu_mode, "imu_notch": a.imu_notch, "meas": a.meas,
-               "model_uncertainty": a.model_uncertainty,
+               "fit_r": a.fit_r, "imu_mode": a.imu_mode, "imu_notch": a.imu_notch,
+               "meas": a.meas, "model_uncertainty": a.model_uncertainty,
                "external_force": a.external_force,
                "batch_size": a.batch_size, "model_params": a.model_params,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
