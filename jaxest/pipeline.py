@@ -115,8 +115,7 @@ def imu_notches(log: io.Log, config: E.EstimatorConfig) -> str | None:
         return None
     imu = {"angular_velocity": log.imu_angular_velocity,
            "linear_acceleration": log.imu_linear_acceleration}
-    _, used = notch.notch_imu(imu, log.imu_mask, log.t, config.imu_notch)
-    return notch.describe(used)
+    return notch.describe(notch.find_imu_notches(imu, log.imu_mask, log.t, config.imu_notch))
 
 
 def params_from_log(

@@ -112,12 +112,12 @@ def parse_uncertainty(items: Sequence[str]) -> dict[str, float]:
     """``["theta_S=2", ...]`` (the CLI's ``--model-uncertainty``) as ``{name: factor}``."""
     out = {}
     for item in items:
-        name, sep, value = item.partition("=")
+        name, sep, value = (part.strip() for part in item.partition("="))
         try:
-            out[name.strip()] = float(value)
+            out[name] = float(value)
         except ValueError:
             sep = ""
-        if not sep or not name.strip():
+        if not (sep and name):
             raise ValueError(f"--model-uncertainty {item!r}: expected NAME=FACTOR, e.g. "
                              "theta_S=2")
     return out
@@ -138,6 +138,25 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
     score = [np.asarray(lg.imu_mask, bool) for lg in logs] if new_samples_only else None
     return O.make_batch(steps, list(params), truth=truth, truth_mask=mask, score_mask=score,
                         length=T)
+
+
+def estimator_config(model: str = "KON", meas: str = "FULL", *, theta: float | None = None,
+                     external_force: bool = False, imu_mode: str = "hold",
+                     imu_notch: str | None = None) -> E.EstimatorConfig:
+    """The estimator a fit is for, from the command line's spellings (``theta`` None: the
+    estimator's implicit Euler; ``imu_notch`` as :func:`jaxest.core.notch.parse_notch`).
+
+    Raises:
+        ValueError: an ``imu_notch`` that is not off, auto or frequencies.
+    """
+    kw = {}
+    if theta is not None:
+        base = E.EstimatorConfig().theta
+        kw["theta"] = ThetaConfig(theta=float(theta), solver=base.solver, tol=base.tol,
+                                  max_iter=base.max_iter)
+    return E.EstimatorConfig(model=model.upper(), meas=meas.upper(),
+                             external_force=external_force, imu_mode=imu_mode,
+                             imu_notch=parse_notch(imu_notch), **kw)
 
 
 def tune_command(
@@ -204,15 +223,9 @@ def tune_command(
     if not logs:
         print("error: no training logs given", file=err)
         return 2
-    cfg_kw = {}
-    if theta is not None:
-        base = E.EstimatorConfig().theta
-        cfg_kw["theta"] = ThetaConfig(theta=float(theta), solver=base.solver, tol=base.tol,
-                                      max_iter=base.max_iter)
     try:
-        config = E.EstimatorConfig(model=model.upper(), meas=meas.upper(),
-                                   external_force=external_force, imu_mode=imu_mode,
-                                   imu_notch=parse_notch(imu_notch), **cfg_kw)
+        config = estimator_config(model, meas, theta=theta, external_force=external_force,
+                                  imu_mode=imu_mode, imu_notch=imu_notch)
         need_truth = objective == "truth"
         # hold mode re-uses each IMU sample at every step until the next: the likelihood
         # scores each sample once, at the step it arrived

@@ -282,11 +282,11 @@ def estimate_aware_innovation_cov(out: StepOutput, ctx: StepContext) -> Array:
     prior, _ = ekf.apply_reset(model, params, prior, row)
     x_pred, P_pred = out.predicted
 
-    def prepared_z(x_prev):
-        return ekf.prepare_row(model, params, x_prev, x_pred, row).z
+    def prepared(x_prev):
+        r = ekf.prepare_row(model, params, x_prev, x_pred, row)
+        return r.z, r.u
 
-    G = jax.jacfwd(prepared_z)(prior.mean)
-    u = ekf.prepare_row(model, params, prior.mean, x_pred, row).u
+    G, u = jax.jacfwd(prepared, has_aux=True)(prior.mean)
     _, H, V = observation_and_jacobians(model, params, x_pred, u, row.t, noise.R.shape[-1])
     Rk = noise.R if V is None else V @ noise.R @ V.T
     A = out.transition_jacobian

@@ -36,7 +36,6 @@ written to ``OUT/study.json``, the fitted files to ``OUT/tuned_*.json``, the los
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 from typing import Sequence
@@ -46,9 +45,8 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import io, pipeline, synthetic
 from jaxest.biped import estimator as E
-from jaxest.core.notch import parse_notch
 from tuning import output
-from tuning.cli import parse_uncertainty, tune_command
+from tuning.cli import estimator_config, parse_uncertainty, tune_command
 
 TRAIN: tuple[tuple[str, int], ...] = (
     ("walk", 101), ("step_in_place", 103), ("curve", 104), ("push_x_50", 105),
@@ -160,17 +158,14 @@ def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorC
 
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
             batch_size: int | None = None, model_params: Sequence[str] = (),
-            remat_chunk: int | None = 250, fit_r: bool = True, imu_mode: str = "hold",
-            imu_notch: str | None = None, meas: str = "FULL",
-            model_uncertainty: dict[str, float] | None = None,
-            external_force: bool = False) -> None:
+            remat_chunk: int | None = 250, **options) -> None:
     """``jaxest tune`` on ``train`` with ``objective``, writing ``out``: diagonal Q per plane
-    from the SIM presets, R too if ``fit_r``, and multipliers of ``model_params``."""
+    from the SIM presets and multipliers of ``model_params``; ``options`` go to
+    :func:`tuning.cli.tune_command` as they are (``fit_r``, ``imu_mode``, ``imu_notch``,
+    ``meas``, ``external_force``, ``model_uncertainty``)."""
     rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
                       batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
-                      model_params=tuple(model_params), fit_r=fit_r,
-                      imu_mode=imu_mode, imu_notch=imu_notch, meas=meas,
-                      model_uncertainty=model_uncertainty, external_force=external_force)
+                      model_params=tuple(model_params), **options)
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
 
@@ -252,17 +247,18 @@ def main(argv: Sequence[str] | None = None) -> dict:
     t_sim = time.perf_counter() - t0
     print(f"{len(train)} training and {len(test)} test logs ({t_sim:.0f} s)")
 
+    # the tuned estimators' configuration, as tune_command spells it
+    est_options = dict(meas=a.meas, imu_mode=a.imu_mode, imu_notch=a.imu_notch,
+                       external_force=a.external_force)
+    uncertainty = parse_uncertainty([u for u in a.model_uncertainty.split(",") if u])
     fits, tuned = {}, {}
     for name in a.objectives.split(","):
         path = a.out / f"tuned_{name}.json"
         if not (a.reuse and path.exists()):
             fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                     [m for m in a.model_params.split(",") if m],
-                    fit_r=name in a.fit_r.split(","), imu_mode=a.imu_mode,
-                    imu_notch=a.imu_notch, meas=a.meas,
-                    model_uncertainty=parse_uncertainty([u for u in
-                                                         a.model_uncertainty.split(",") if u]),
-                    external_force=a.external_force)
+                    fit_r=name in a.fit_r.split(","), model_uncertainty=uncertainty,
+                    **est_options)
         fits[name] = output.read_params(path)["fitted_on"]
         tuned[name] = pipeline.load_params(path)
     for k, f in fits.items():
@@ -275,9 +271,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
     if a.final:
         sets["final"] = simulate_set(a.out / "logs", FINAL, a.final_duration, vib)
-    tuned_config = dataclasses.replace(config, imu_mode=a.imu_mode, meas=a.meas,
-                                       external_force=a.external_force,
-                                       imu_notch=parse_notch(a.imu_notch))
+    tuned_config = estimator_config(**est_options)
     scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
                "fit_r": a.fit_r, "imu_mode": a.imu_mode, "imu_notch": a.imu_notch,

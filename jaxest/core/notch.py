@@ -183,6 +183,26 @@ IMU_CHANNELS = ("angular_velocity", "linear_acceleration")
 """The IMU fields notched (per axis); the orientation quaternion is passed through."""
 
 
+def find_imu_notches(imu: dict, mask: np.ndarray, t: np.ndarray, config: NotchConfig
+                     ) -> dict[str, tuple[tuple[Notch, ...], ...]]:
+    """The notches of each axis of each notched IMU field (below Nyquist), without applying
+    them. Arguments as :func:`notch_imu`."""
+    mask = np.asarray(mask, bool)
+    fs = sample_rate(np.asarray(t, float)[mask])
+    used = {}
+    for name in IMU_CHANNELS:
+        values = np.asarray(imu[name], float)
+        n_axes = values.shape[1]
+        if config.frequencies:
+            found = [tuple(Notch(f, config.bandwidth) for f in config.frequencies)] * n_axes
+        else:
+            found = [find_resonances(values[mask, a], fs, config) for a in range(n_axes)]
+            if not config.per_axis:
+                found = [merge_notches([n for ax in found for n in ax])] * n_axes
+        used[name] = tuple(tuple(n for n in ax if 0.0 < n.frequency < 0.5 * fs) for ax in found)
+    return used
+
+
 def notch_imu(imu: dict, mask: np.ndarray, t: np.ndarray, config: NotchConfig
               ) -> tuple[dict, dict[str, tuple[tuple[Notch, ...], ...]]]:
     """Remove resonances from IMU fields aligned to the filter's steps.
@@ -190,25 +210,18 @@ def notch_imu(imu: dict, mask: np.ndarray, t: np.ndarray, config: NotchConfig
     imu: ``angular_velocity``, ``linear_acceleration`` (T, 3) (and any other fields, passed
     through); mask (T,) bool: True where a new finite sample arrived; t (T,) [s].
     Only the samples (mask True) are filtered, as the sequence the IMU produced; other rows
-    are unchanged. Returns the new dict and, per notched field, the notches of each axis.
+    are unchanged. Returns the new dict and, per notched field, the notches of each axis
+    (:func:`find_imu_notches`).
     """
     mask = np.asarray(mask, bool)
     ts = np.asarray(t, float)[mask]
-    fs = sample_rate(ts)
-    out, used = dict(imu), {}
-    for name in IMU_CHANNELS:
+    used = find_imu_notches(imu, mask, t, config)
+    out = dict(imu)
+    for name, axes in used.items():
         values = np.array(imu[name], float)
-        axes = range(values.shape[1])
-        if config.frequencies:
-            found = [tuple(Notch(f, config.bandwidth) for f in config.frequencies)] * len(axes)
-        else:
-            found = [find_resonances(values[mask, a], fs, config) for a in axes]
-            if not config.per_axis:
-                found = [merge_notches([n for ax in found for n in ax])] * len(axes)
-        for a, notches in zip(axes, found):
+        for a, notches in enumerate(axes):
             values[mask, a] = notch_signal(values[mask, a], ts, notches)
         out[name] = values
-        used[name] = tuple(tuple(n for n in ax if 0.0 < n.frequency < 0.5 * fs) for ax in found)
     return out, used
 
 
