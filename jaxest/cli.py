@@ -295,9 +295,19 @@ def _scenarios() -> tuple[str, ...]:
     return SCENARIOS
 
 
+def _known_scenario(name: str) -> bool:
+    from jaxest.biped.gait import scenario
+
+    try:
+        scenario(name)
+    except ValueError:
+        return False
+    return True
+
+
 @app.command()
 def simulate(
-    scenario: str = typer.Option("walk", help="Scenario name: stand, walk, step_in_place, curve, push_x_50, push_x_75, push_x_100, push_y_75, board, mass_0.9, mass_1.1, inertia_0.75, inertia_2, contact_0.8, contact_1.2 (thesis ch. 4)."),
+    scenario: str = typer.Option("walk", help="Scenario name: stand, walk, step_in_place, curve, push_x_50, push_x_75, push_x_100, push_y_75, board, mass_0.9, mass_1.1, inertia_0.75, inertia_2, contact_0.8, contact_1.2 (thesis ch. 4); also push_x|y_<N>, mass_|inertia_|contact_<scale>, and combinations with '+' (mass_1.1+inertia_2)."),
     seed: int = typer.Option(0, help="Random seed (sensor noise, IMU yaw offset)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output MCAP log (LOG_FORMAT.md, with /truth)."),
     duration: float = typer.Option(10.0, help="Simulated time in seconds (500 Hz plan)."),
@@ -306,7 +316,7 @@ def simulate(
     from jaxest import synthetic
     from jaxest.biped import simulate as sim_mod
 
-    if scenario not in _scenarios():
+    if not _known_scenario(scenario):
         raise typer.BadParameter(f"unknown scenario {scenario!r}; choose from {', '.join(_scenarios())}",
                                  param_hint="--scenario")
     if duration <= 0.02:

@@ -189,22 +189,36 @@ def load_checkpoint(path: str, theta_template: PyTree, opt_template: PyTree) -> 
 
 # --------------------------------------------------------------------------- progress
 class _Progress:
+    """The fit's progress display: ``True``/``"rich"`` a rich bar (rich is a dependency of
+    the command line), ``"tqdm"`` a tqdm bar (if installed), ``False`` none. Until the first
+    step is done (which compiles the gradient) the bar says so."""
+
     def __init__(self, kind, total, initial):
         self.bar = None
         self.rich = None
-        if kind in (True, "tqdm"):
-            from tqdm.auto import tqdm
+        if kind == "tqdm":
+            try:
+                from tqdm.auto import tqdm
+            except ImportError:
+                raise ValueError("progress='tqdm' needs the tqdm package (pip install tqdm); "
+                                 "progress=True uses rich") from None
+            self.bar = tqdm(total=total, initial=initial, desc="tune (compiling)", leave=False)
+        elif kind in (True, "rich"):
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                       TimeElapsedColumn, TimeRemainingColumn)
 
-            self.bar = tqdm(total=total, initial=initial, desc="tune", leave=False)
-        elif kind == "rich":
-            from rich.progress import Progress
-
-            self.rich = Progress(transient=True)
+            self.rich = Progress(TextColumn("{task.description}"), BarColumn(),
+                                 MofNCompleteColumn(), TimeElapsedColumn(),
+                                 TimeRemainingColumn(), transient=True)
             self.rich.start()
-            self.task = self.rich.add_task("tune", total=total, completed=initial)
+            self.task = self.rich.add_task("tune: compiling the gradient (first step)",
+                                           total=total, completed=initial)
+        elif kind not in (False, None):
+            raise ValueError(f"progress must be True, False, 'rich' or 'tqdm', got {kind!r}")
 
     def update(self, text: str) -> None:
         if self.bar is not None:
+            self.bar.set_description("tune")
             self.bar.set_postfix_str(text)
             self.bar.update(1)
         elif self.rich is not None:

@@ -430,9 +430,10 @@ BIPED_MODEL_PATHS: dict[str, str] = {
 """Short names of :class:`~jaxest.biped.estimator.EstimatorParams` leaves that can be fitted."""
 
 
-def plane_layout(config: Any, share_planes: bool, dim: int) -> tuple[list[int], list[int]]:
-    """Blocks and groups of a biped covariance of dimension ``dim``: (V, S[, force])."""
-    half = 6 if dim in (12, 14) else dim // 2
+def plane_layout(config: Any, share_planes: bool, dim: int, half: int
+                 ) -> tuple[list[int], list[int]]:
+    """Blocks and groups of a biped covariance of dimension ``dim`` whose planes have
+    ``half`` entries each: (V, S[, the rest: force, terrain, constraint rows])."""
     if dim == 2 * half:
         blocks = [half, half]
     else:
@@ -467,8 +468,8 @@ def biped_parameterization(
     ``{name: path}``) fitted as multipliers.
     """
     n, m = noise0.Q.shape[0], noise0.R.shape[0]
-    qb, qg = plane_layout(config, share_planes, n)
-    rb, rg = plane_layout(config, share_planes, m)
+    qb, qg = plane_layout(config, share_planes, n, 6)
+    rb, rg = plane_layout(config, share_planes, m, 6 if config.meas == "FULL" else 4)
     q = covariance(noise0.Q, kind=kind, blocks=qb, groups=qg, bounds=q_bounds, frozen=frozen_q)
     r = covariance(noise0.R, kind=kind, blocks=rb, groups=rg, bounds=r_bounds, frozen=frozen_r)
     p0 = None

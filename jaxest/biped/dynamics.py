@@ -70,6 +70,8 @@ class PlaneInput(NamedTuple):
         F_ext: (3,)  unplanned force at the COM, in I [N] (a push); zeros normally
         ground: (4,) ground height z_I under the contact points A, B, C, D [m] (a board);
                      zeros for flat ground (KON only)
+        dground: (4,) its rate [m/s] (zeros for a ground at rest): the contact damper sees
+                     dg_N = dr_j,3 - dground_j
     """
 
     r_com: Array
@@ -92,6 +94,7 @@ class PlaneInput(NamedTuple):
     M_L: Array
     F_ext: Array
     ground: Array
+    dground: Array
 
 
 # ----------------------------------------------------------------------------------------------
@@ -204,6 +207,7 @@ def plane_input(
         M_L=M_L,
         F_ext=F_ext,
         ground=ground,
+        dground=jnp.zeros_like(ground),
     )
 
 
@@ -237,6 +241,7 @@ def static_input(
         alpha_r=_arr(alpha_r), alpha_l=_arr(alpha_l), dalpha_r=z, dalpha_l=z,
         F_K=opt(F_K), M_K=opt(M_K), F_L=opt(F_L), M_L=opt(M_L), F_ext=opt(F_ext),
         ground=jnp.zeros(4, dtype=jnp.float64) if ground is None else _arr(ground),
+        dground=jnp.zeros(4, dtype=jnp.float64),
     )  # fmt: skip
 
 

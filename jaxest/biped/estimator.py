@@ -63,30 +63,74 @@ N_BASE = 12
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorConfig:
-    """Static choices of the estimator (see the module docstring)."""
+    """Static choices of the estimator (see the module docstring).
+
+    ``EstimatorConfig()`` is jaxest's default estimator (``ESTIMATORS["robust"]``);
+    ``EstimatorConfig.thesis()`` is the thesis's own configuration (KON, z_full, the thesis's
+    IMU hold, none of the extensions), which reproduces its findings. Both take overrides.
+    """
 
     model: Literal["KON", "KMS"] = "KON"
-    meas: Literal["FULL", "ACC"] = "FULL"
+    meas: Literal["FULL", "ACC", "IMU"] = "IMU"
     theta: ThetaConfig = ThetaConfig(theta=1.0, solver="newton", tol=1e-9, max_iter=20)
     imu_mode: Literal["hold", "mask"] = "hold"
     acc_evaluation: Literal["predicted", "previous"] = "predicted"
     imu_approximation: Literal["full", "thesis"] = "full"
     switch_tilt: bool = True
     exact_friction: bool = False
-    external_force: bool = False
+    external_force: bool = True
     reset: bool = False
     reset_tolerance: float = 0.1
-    imu_notch: NotchConfig | None = None
+    imu_notch: NotchConfig | None = NotchConfig()
+    switch_height: bool = True
+    terrain: bool = True
+    swing_height: float = 0.005
+    ground_relax: float = 0.1
+    sole_centre: bool = True
+    pads_per_point: float = 2.0
+
+    @classmethod
+    def thesis(cls, **overrides) -> "EstimatorConfig":
+        """The thesis's estimator (sec. 3.2/3.3): KON, z_full, the IMU sample held at every
+        step, table F.2's contact law per planar point, no notch, none of jaxest's
+        extensions; with ``overrides`` (e.g. ``meas="ACC"``)."""
+        base = dict(meas="FULL", external_force=False, imu_notch=None, switch_height=False,
+                    terrain=False, sole_centre=False, pads_per_point=1.0)
+        base.update(overrides)
+        return cls(**base)
+
+    def __post_init__(self):
+        if self.model not in ("KON", "KMS"):
+            raise ValueError(f"model must be 'KON' or 'KMS', got {self.model!r}")
+        if self.meas not in ("FULL", "ACC", "IMU"):
+            raise ValueError(f"meas must be 'FULL', 'ACC' or 'IMU', got {self.meas!r}")
+        if self.imu_mode not in ("hold", "mask"):
+            raise ValueError(f"imu_mode must be 'hold' or 'mask', got {self.imu_mode!r}")
+        if self.model == "KMS" and (self.terrain or self.sole_centre):
+            raise ValueError("terrain and sole_centre model the ground contact: they need "
+                             "model='KON' (KMS is driven by the measured wrenches)")
 
     @property
     def n(self) -> int:
-        """State dimension: 12, or 14 with the external-force extension."""
-        return N_BASE + (2 if self.external_force else 0)
+        """State dimension: 12, plus 2 with the external-force extension, plus 2 with the
+        terrain states."""
+        return N_BASE + (2 if self.external_force else 0) + (2 if self.terrain else 0)
 
     @property
     def m(self) -> int:
-        """Measurement dimension: 12 (FULL) or 8 (ACC)."""
-        return 12 if self.meas == "FULL" else 8
+        """Measurement dimension: 12 (FULL) or 8 (ACC, IMU), plus 4 with ``terrain`` (the
+        stance feet's gaps, :func:`stance_gaps`)."""
+        return (12 if self.meas == "FULL" else 8) + (4 if self.terrain else 0)
+
+    @property
+    def force_index(self) -> int | None:
+        """Index of F_y (F_x follows) in the state, or None."""
+        return N_BASE if self.external_force else None
+
+    @property
+    def ground_index(self) -> int | None:
+        """Index of the right foot's ground height (the left foot's follows), or None."""
+        return N_BASE + (2 if self.external_force else 0) if self.terrain else None
 
 
 class EstimatorParams(NamedTuple):
@@ -126,6 +170,9 @@ class BipedInput(NamedTuple):
     switch_yaw:   () rotation of I about z at the switch [rad] (0 if none).
     imu:          :class:`ImuStep`.
     x_prev, x_pred: (n,) filled in by the filter for ``acc_evaluation="previous"``.
+    swing:        (2,) swing indicator of the right and left foot in [0, 1] (the planned
+                  foot height over ``swing_height``, clipped): the gain of the terrain states'
+                  random walk.
     """
 
     V: dyn.PlaneInput
@@ -135,6 +182,7 @@ class BipedInput(NamedTuple):
     imu: ImuStep
     x_prev: Array
     x_pred: Array
+    swing: Array
 
 
 # --------------------------------------------------------------------------- stance switch
@@ -152,15 +200,27 @@ def _rotate_tilt(phi_S: Array, phi_V: Array, yaw: Array) -> tuple[Array, Array]:
 
 
 def stance_switch(
-    x: Array, shift: Array, yaw: Array, *, tilt: bool = True
+    x: Array, shift: Array, yaw: Array, *, tilt: bool = True, height: bool = False,
+    force_index: int | None | str = "auto",
 ) -> Array:
     """Transform the joint estimate at a stance switch, eq. 3.38/3.39.
 
     x: (n,) joint state in the old I/T; shift: (2,) Δr_T in I' [m]; yaw: Δphi_z [rad].
     Positions (x_S, y_V) are shifted and then rotated, velocities (dx_S, dy_V) rotated, the
     external force (F_y, F_x) rotated; with ``tilt`` the inclinations and their rates too.
-    With shift = 0 and yaw = 0 this is the identity, exactly.
+    With ``height`` the new origin's height and vertical velocity too: the shift lies in the
+    old T's xy plane, so its vertical part is ``-(dx tan phi_S + dy tan phi_V)`` (of order
+    phi x step length, a few tenths of a mm), and its rate adds the tilt rates times the shift
+    (phi' x step length, several mm/s: the new origin moves with the rotating body); the
+    thesis transforms neither. ``force_index``: where (F_y, F_x) sit ("auto": index 12 if
+    the state is longer than 12, the thesis's layout). With shift = 0 and yaw = 0 this is the
+    identity, exactly.
     """
+    if height:
+        cS, cV = jnp.cos(x[6]), jnp.cos(x[0])
+        dz = -(shift[0] * jnp.tan(x[6]) + shift[1] * jnp.tan(x[0]))
+        ddz = -(shift[0] * x[9] / cS**2 + shift[1] * x[3] / cV**2)
+        x = x.at[1].add(dz).at[7].add(dz).at[4].add(ddz).at[10].add(ddz)
     R = _rot2(yaw)
     pos = R @ (jnp.stack([x[8], x[2]]) + shift)
     vel = R @ jnp.stack([x[11], x[5]])
@@ -170,20 +230,71 @@ def stance_switch(
             lambda a, b: _rotate_tilt(a, b, yaw), (x[6], x[0]), (x[9], x[3])
         )
         x = x.at[6].set(phi_S).at[0].set(phi_V).at[9].set(dphi_S).at[3].set(dphi_V)
-    if x.shape[0] > N_BASE:  # external force (F_y, F_x) in I
-        F = R @ jnp.stack([x[13], x[12]])
-        x = x.at[13].set(F[0]).at[12].set(F[1])
+    if force_index == "auto":
+        force_index = N_BASE if x.shape[0] > N_BASE else None
+    if force_index is not None:  # external force (F_y, F_x) in I
+        i = force_index
+        F = R @ jnp.stack([x[i + 1], x[i]])
+        x = x.at[i + 1].set(F[0]).at[i].set(F[1])
     return x
 
 
+def _switch(config: "EstimatorConfig", x: Array, u: "BipedInput") -> Array:
+    return stance_switch(x, u.switch_shift, u.switch_yaw, tilt=config.switch_tilt,
+                         height=config.switch_height, force_index=config.force_index)
+
+
 # --------------------------------------------------------------------------- the model
-def _with_force(u: BipedInput, x: Array) -> tuple[dyn.PlaneInput, dyn.PlaneInput]:
-    """Plane inputs with the estimated external force (extension) added to the logged one."""
-    if x.shape[0] <= N_BASE:
-        return u.V, u.S
-    zero = jnp.zeros((), x.dtype)
-    uV = u.V._replace(F_ext=u.V.F_ext + jnp.stack([zero, x[12], zero]))
-    uS = u.S._replace(F_ext=u.S.F_ext + jnp.stack([x[13], zero, zero]))
+def _with_states(config: "EstimatorConfig", u: BipedInput, x: Array,
+                 params: BipedParams | None = None) -> tuple[dyn.PlaneInput, dyn.PlaneInput]:
+    """Plane inputs with the estimated external force (extension) added to the logged one,
+    and the estimated ground heights under the feet (terrain states) as the contact's
+    ground (A, B under the right foot, C, D under the left)."""
+    uV, uS = u.V, u.S
+    if config.force_index is not None:
+        i = config.force_index
+        zero = jnp.zeros((), x.dtype)
+        uV = uV._replace(F_ext=uV.F_ext + jnp.stack([zero, x[i], zero]))
+        uS = uS._replace(F_ext=uS.F_ext + jnp.stack([x[i + 1], zero, zero]))
+    if config.ground_index is not None:
+        i = config.ground_index
+        g = jnp.stack([x[i], x[i], x[i + 1], x[i + 1]])
+        uV = uV._replace(ground=uV.ground + g)
+        uS = uS._replace(ground=uS.ground + g)
+    if config.sole_centre:
+        uV, uS = _sole_centre_heights(params.robot, x, uV, uS)
+    return uV, uS
+
+
+def _sole_centre_heights(robot, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput):
+    """First-order 3-D geometry the planar models lack, applied as a ground offset (and
+    rate) of each contact point. A plane's contact points stand for edges of the sole seen
+    along the other axis, whose centre lies at the sole's centre line, not at the node point:
+    (l2 - l1)/2 along x for the front view's points, (b1 - b2)/2 along y (mirrored for the
+    left foot) for the side view's; and the node points themselves lie off T's origin along
+    that axis (the plan's x for the front view, y for the side view). A tilt in the other
+    plane moves both vertically: a point at offset o along the other plane's horizontal
+    axis rises by -o sin(angle) (LOG_FORMAT.md's tilt conventions). (Weighting the offset by
+    the other plane's centre of pressure instead of the sole's centre was tried: worse.)"""
+    cx = 0.5 * (robot.l2 - robot.l1)
+    cy = 0.5 * (robot.b1 - robot.b2)  # right foot; the left foot is mirrored
+
+    def offsets(phi, dphi, u_other, nodes, dnodes, centre):
+        # nodes: (2,) plan positions of E, F along the other axis in T; centre: (2,) the
+        # edge's centre from the node in the foot frame; phi the other plane's tilt
+        a = jnp.stack([phi + u_other.alpha_r, phi + u_other.alpha_l])
+        da = jnp.stack([dphi + u_other.dalpha_r, dphi + u_other.dalpha_l])
+        h = -nodes * jnp.sin(phi) - centre * jnp.sin(a)
+        dh = -dnodes * jnp.sin(phi) - nodes * jnp.cos(phi) * dphi - centre * jnp.cos(a) * da
+        return h, dh
+
+    hV, dhV = offsets(x[6], x[9], uS, jnp.stack([uV.r_E[0], uV.r_F[0]]),
+                      jnp.stack([uV.dr_E[0], uV.dr_F[0]]), jnp.stack([cx, cx]))
+    hS, dhS = offsets(x[0], x[3], uV, jnp.stack([uS.r_E[1], uS.r_F[1]]),
+                      jnp.stack([uS.dr_E[1], uS.dr_F[1]]), jnp.stack([cy, -cy]))
+    rep = lambda v: jnp.stack([v[0], v[0], v[1], v[1]])  # noqa: E731
+    uV = uV._replace(ground=uV.ground - rep(hV), dground=uV.dground - rep(dhV))
+    uS = uS._replace(ground=uS.ground - rep(hS), dground=uS.dground - rep(dhS))
     return uV, uS
 
 
@@ -203,8 +314,8 @@ def _transition_factory(config: EstimatorConfig):
         return fS(x, u, t, p)
 
     def transition(p: EstimatorParams, x: Array, u: BipedInput, t: Array, dt: Array):
-        x = stance_switch(x, u.switch_shift, u.switch_yaw, tilt=config.switch_tilt)
-        uV, uS = _with_force(u, x)
+        x = _switch(config, x, u)
+        uV, uS = _with_states(config, u, x, p.biped)
         xV, iV = theta_step(rhs_V, p.biped, x[:6], uV, t, dt, config.theta)
         xS, iS = theta_step(rhs_S, p.biped, x[6:12], uS, t, dt, config.theta)
         info = ThetaInfo(
@@ -213,7 +324,12 @@ def _transition_factory(config: EstimatorConfig):
             jnp.maximum(iV.step_norm, iS.step_norm),
             jnp.maximum(iV.residual, iS.residual),
         )
-        return jnp.concatenate([xV, xS, x[N_BASE:]]), info
+        rest = x[N_BASE:]
+        if config.ground_index is not None:  # a swinging foot's ground relaxes to the floor
+            i = config.ground_index - N_BASE
+            decay = 1.0 - jnp.minimum(u.swing * dt / config.ground_relax, 1.0)
+            rest = rest.at[i:i + 2].multiply(decay)
+        return jnp.concatenate([xV, xS, rest]), info
 
     return transition
 
@@ -225,12 +341,76 @@ def _acc_measurement(config: EstimatorConfig):
     def h(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
         if config.acc_evaluation == "previous":  # eq. 3.32/3.33: evaluate at x_prev
             x = x - u.x_pred + u.x_prev
-        uV, uS = _with_force(u, x)
+        uV, uS = _with_states(config, u, x, p.biped)
         dV = fV(x[:6], uV, t, p.biped)
         dS = fS(x[6:12], uS, t, p.biped)
-        return jnp.stack([x[0], x[3], dV[4], dV[5], x[6], x[9], dS[4], dS[5]])
+        z = jnp.stack([x[0], x[3], dV[4], dV[5], x[6], x[9], dS[4], dS[5]])
+        return _with_gap_rows(config, p, x, u, z)
 
     return h
+
+
+def _imu_measurement(config: EstimatorConfig):
+    """h of the IMU's own quantities for both planes, (8,): per plane the inclination, its
+    rate and the COM acceleration in I that the accelerometer measures (V: y, z; S: x, z),
+    from the model's accelerations with every term of eq. B.15/B.35 (the angular
+    acceleration's included, which E.6/E.7 drop). Nothing in it depends on the previous
+    estimate, unlike z_full."""
+    fV, fS = _plane_functions(config)
+
+    def h(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
+        uV, uS = _with_states(config, u, x, p.biped)
+        aV = kin.com_acceleration(x[:6], fV(x[:6], uV, t, p.biped)[3:], uV, "V")
+        aS = kin.com_acceleration(x[6:12], fS(x[6:12], uS, t, p.biped)[3:], uS, "S")
+        z = jnp.stack([x[0], x[3], aV[1], aV[2], x[6], x[9], aS[0], aS[2]])
+        return _with_gap_rows(config, p, x, u, z)
+
+    return h
+
+
+def _full_measurement_factory(config: EstimatorConfig):
+    def h(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
+        """h of eq. 3.37: the physical state itself (Z = I on the 12 base states)."""
+        return _with_gap_rows(config, p, x, u, x[:N_BASE])
+
+    return h
+
+
+GAP_SCALE = 2e-4
+"""[m] Smoothing length of the stance-gap rows: the soft minimum over a foot's two contact
+points and the soft positive part (:func:`stance_gaps`)."""
+
+
+def stance_gaps(config: EstimatorConfig, p: EstimatorParams, x: Array, u: BipedInput
+                ) -> Array:
+    """How far each foot hovers above its ground, (4,) [m]: V right, V left, S right, S left.
+
+    Per plane and foot the lower of its two contact points' gaps (a soft minimum), then its
+    positive part (softly, over :data:`GAP_SCALE`): 0 for a foot in contact, whatever its
+    penetration, so that only a foot the model holds in the air while the plan has it on
+    the ground is measured. Measured as 0 during the planned stance of each foot (terrain
+    only): the step that makes an unknown ground height observable at once at touchdown,
+    where the contact force, zero above the ground, has no gradient to the ground.
+    """
+    uV, uS = _with_states(config, u, x, p.biped)
+    gV, _, _ = kin.contact_gaps(x[:6], uV, p.biped.robot, "V")
+    gS, _, _ = kin.contact_gaps(x[6:12], uS, p.biped.robot, "S")
+    tau = GAP_SCALE
+
+    def lower(a, b):
+        return -tau * jnp.logaddexp(-a / tau, -b / tau)
+
+    g = jnp.stack([lower(gV[0], gV[1]), lower(gV[2], gV[3]),
+                   lower(gS[0], gS[1]), lower(gS[2], gS[3])])
+    return tau * jax.nn.softplus(g / tau)
+
+
+def _with_gap_rows(config: EstimatorConfig, p: EstimatorParams, x: Array, u: BipedInput,
+                   z: Array) -> Array:
+    """z with the stance-gap rows (:func:`stance_gaps`) appended, with ``terrain``."""
+    if not config.terrain:
+        return z
+    return jnp.concatenate([z, stance_gaps(config, p, x, u)])
 
 
 def _full_measurement(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
@@ -254,11 +434,11 @@ def _prepare_factory(config: EstimatorConfig):
 
     def prepare(p: EstimatorParams, x_prev: Array, x_pred: Array, row: Steps) -> Steps:
         u: BipedInput = row.u
-        xs = stance_switch(x_prev, u.switch_shift, u.switch_yaw, tilt=config.switch_tilt)
+        xs = _switch(config, x_prev, u)
         az, ay, ax = _plane_imu_accelerations(p, u.imu.acc, xs, u)
         if config.meas == "ACC":
-            z = jnp.stack([u.imu.phi[0], u.imu.dphi[0], az, ay,
-                           u.imu.phi[1], u.imu.dphi[1], az, ax])
+            z = row.z.at[:8].set(jnp.stack(
+                [u.imu.phi[0], u.imu.dphi[0], az, ay, u.imu.phi[1], u.imu.dphi[1], az, ax]))
             if config.acc_evaluation == "previous":
                 row = row._replace(u=u._replace(x_prev=xs, x_pred=x_pred))
             return row._replace(z=z)
@@ -273,8 +453,9 @@ def _prepare_factory(config: EstimatorConfig):
         yV, vyV = integrate(xs[2], xs[5], ay, ay0)
         zS, vzS = integrate(xs[7], xs[10], az, az0)
         xS, vxS = integrate(xs[8], xs[11], ax, ax0)
-        z = jnp.stack([u.imu.phi[0], zV, yV, u.imu.dphi[0], vzV, vyV,
-                       u.imu.phi[1], zS, xS, u.imu.dphi[1], vzS, vxS])
+        z = row.z.at[:N_BASE].set(jnp.stack(
+            [u.imu.phi[0], zV, yV, u.imu.dphi[0], vzV, vyV,
+             u.imu.phi[1], zS, xS, u.imu.dphi[1], vzS, vxS]))
         return row._replace(z=z)
 
     return prepare
@@ -320,18 +501,35 @@ def make_model(config: EstimatorConfig = EstimatorConfig()) -> StateSpaceModel:
     iteration count of the two planes) in ``FilterResult.aux``. Cached per configuration, so
     the same configuration gives the same model object and ``jax.jit`` reuses its compilation.
     """
-    h = _full_measurement if config.meas == "FULL" else _acc_measurement(config)
+    if config.meas == "FULL":
+        h = _full_measurement_factory(config) if config.terrain else _full_measurement
+    elif config.meas == "ACC":
+        h = _acc_measurement(config)
+    else:
+        h = _imu_measurement(config)
     return StateSpaceModel(
         transition=_transition_factory(config),
         observation=h,
         transition_has_aux=True,
-        prepare_update=_prepare_factory(config),
+        prepare_update=None if config.meas == "IMU" else _prepare_factory(config),
         reset=_reset_factory(config) if config.reset else None,
+        noise_gain=_ground_gain_factory(config) if config.terrain else None,
     )
 
 
+def _ground_gain_factory(config: EstimatorConfig):
+    """The terrain states' random walk is active while their foot swings (``u.swing``)."""
+    i = config.ground_index
+
+    def gain(p: EstimatorParams, u: BipedInput, t: Array, dt: Array) -> Array:
+        return jnp.ones(config.n, u.swing.dtype).at[i:i + 2].set(u.swing)
+
+    return gain
+
+
 # --------------------------------------------------------------------------- presets
-def noise_preset(source: str, config: EstimatorConfig, *, force_std: float = 20.0) -> Noise:
+def noise_preset(source: str, config: EstimatorConfig, *, force_std: float = 20.0,
+                 ground_std: float = 2e-3) -> Noise:
     """Q (table F.5) and R (table F.6) of the thesis for the configured variant, both planes.
 
     With the external-force extension, the force states get a random walk of ``force_std``
@@ -340,9 +538,12 @@ def noise_preset(source: str, config: EstimatorConfig, *, force_std: float = 20.
     pv = bparams.preset(source, config.model, config.meas, "V")
     ps = bparams.preset(source, config.model, config.meas, "S")
     Q = jax.scipy.linalg.block_diag(pv.Q, ps.Q)
+    R = jax.scipy.linalg.block_diag(pv.R, ps.R)
     if config.external_force:
         Q = jax.scipy.linalg.block_diag(Q, jnp.eye(2) * force_std**2)
-    return Noise(Q, jax.scipy.linalg.block_diag(pv.R, ps.R))
+    if config.terrain:
+        Q = jax.scipy.linalg.block_diag(Q, jnp.eye(2) * ground_std**2)
+    return Noise(Q, R)
 
 
 def default_params(
@@ -351,17 +552,27 @@ def default_params(
     biped: BipedParams = bparams.DEFAULT,
     *,
     force_std0: float = 50.0,
+    ground_std0: float = 1e-3,
 ) -> EstimatorParams:
     """Parameters with the thesis's values: tables F.1-F.3 and P0 of table F.7.
 
-    ``x0`` is the reset target (inclinations and rates are replaced by the measurement at a
-    reset): zero offsets of T in I.
+    The contact law's stiffness and damping are table F.2's times ``config.pads_per_point``
+    (the pads one planar contact point stands for). ``x0`` is the reset target
+    (inclinations and rates are replaced by the measurement at a reset): zero offsets of T
+    in I.
     """
-    pv = bparams.preset(source, config.model, config.meas, "V")
-    ps = bparams.preset(source, config.model, config.meas, "S")
+    meas = "ACC" if config.meas == "IMU" else config.meas  # table F.7 depends on neither
+    pv = bparams.preset(source, config.model, meas, "V")
+    ps = bparams.preset(source, config.model, meas, "S")
     P0 = jax.scipy.linalg.block_diag(pv.P0, ps.P0)
     if config.external_force:
         P0 = jax.scipy.linalg.block_diag(P0, jnp.eye(2) * force_std0**2)
+    if config.terrain:
+        P0 = jax.scipy.linalg.block_diag(P0, jnp.eye(2) * ground_std0**2)
+    if config.pads_per_point != 1.0:
+        c = biped.contact
+        biped = biped._replace(contact=c._replace(c_cont=c.c_cont * config.pads_per_point,
+                                                  d_cont=c.d_cont * config.pads_per_point))
     return EstimatorParams(
         biped=biped,
         gamma=jnp.asarray(bparams.FILTER.gamma, jnp.float64),
@@ -469,6 +680,8 @@ def prepare_steps(
     uS = dyn.plane_input(plan, "S", right, left)
     T = mask.shape[0]
     n = config.n
+    feet = np.stack([np.asarray(plan["right_foot_position"])[:, 2],
+                     np.asarray(plan["left_foot_position"])[:, 2]], -1)
     u = BipedInput(
         V=uV,
         S=uS,
@@ -477,6 +690,7 @@ def prepare_steps(
         imu=imu_step,
         x_prev=jnp.zeros((T, n)),
         x_pred=jnp.zeros((T, n)),
+        swing=jnp.asarray(np.clip(feet / config.swing_height, 0.0, 1.0)),
     )
     if config.imu_mode == "hold":
         rows = np.cumsum(mask) > 0  # from the first sample on, every step
@@ -484,4 +698,13 @@ def prepare_steps(
         rows = mask
     z = jnp.zeros((T, config.m))
     zmask = jnp.broadcast_to(jnp.asarray(rows)[:, None], z.shape)
+    if config.meas == "IMU":  # the sensor's own quantities, no previous estimate involved
+        a = imu_step.acc
+        z = z.at[:, :8].set(jnp.stack(
+            [imu_step.phi[:, 0], imu_step.dphi[:, 0], a[:, 1], a[:, 2],
+             imu_step.phi[:, 1], imu_step.dphi[:, 1], a[:, 0], a[:, 2]], -1))
+    k = 8 if config.meas != "FULL" else 12
+    if config.terrain:  # a foot's gap is measured while the plan has it on the ground
+        stance = jnp.asarray(feet < 0.2 * config.swing_height)
+        zmask = zmask.at[:, k:k + 4].set(jnp.concatenate([stance, stance], -1))
     return make_steps(z, mask=zmask, u=u, t=jnp.asarray(t), dt=jnp.asarray(dt))

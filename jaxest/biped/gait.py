@@ -541,7 +541,20 @@ SCENARIOS: tuple[str, ...] = (
 
 
 def scenario(name: str) -> tuple[GaitParams, Disturbance]:
-    """(GaitParams, Disturbance) of a named scenario (see :data:`SCENARIOS`)."""
+    """(GaitParams, Disturbance) of a named scenario (see :data:`SCENARIOS`).
+
+    Besides the listed names, any push ``push_x|y_<N>`` and parameter error
+    ``mass_|inertia_|contact_<scale>`` is understood, and scenarios combine with ``+``
+    (``mass_1.1+inertia_2``, ``board+push_y_75``): the gait of the first part that changes
+    it, every disturbance that a part sets.
+    """
+    if "+" in name:
+        parts = [scenario(p) for p in name.split("+")]
+        gait = next((g for g, _ in parts if g != _WALK), parts[0][0])
+        base = Disturbance()
+        merged = {k: v for _, d in parts for k, v in d._asdict().items()
+                  if v != getattr(base, k)}
+        return gait, base._replace(**merged)
     d = Disturbance()
     if name == "stand":
         return GaitParams(speed=0.0, n_steps=0.0, sway=0.0), d

@@ -348,8 +348,8 @@ def contact_gaps(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) -> t
     """Contact inputs (g_N, dg_N, dg_T) of A, B, C, D, each (4,), eq. D.34 / D.35.
 
     g_N = I r_j,3 - ground_j (height above the ground, z_I = 0 unless ``u.ground`` raises it),
-    dg_N = I dr_j,3, dg_T = I dr_j,2 (V, y) or I dr_j,1 (S, x).
+    dg_N = I dr_j,3 - dground_j, dg_T = I dr_j,2 (V, y) or I dr_j,1 (S, x).
     """
     r, dr = contact_points(x, u, robot, plane)
     hi = horizontal_index(plane)
-    return r[:, 2] - u.ground, dr[:, 2], dr[:, hi]
+    return r[:, 2] - u.ground, dr[:, 2] - u.dground, dr[:, hi]

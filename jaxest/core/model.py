@@ -27,6 +27,10 @@ from the last estimate, such as the thesis's integrated IMU accelerations z_full
 3.36, "integrate from the last estimate"), or a measurement function linearised at the
 previous estimate (eq. 3.32/3.33).
 
+``noise_gain(params, u, t, dt) -> g``, if given, scales the process noise of each step:
+``g`` (nw,) multiplies the columns of W (``Q_k = W diag(g) Q diag(g) W^T``; for additive noise
+``W = diag(g)``), e.g. a state whose random walk is only active in some phases of the motion.
+
 ``reset(params, belief, row) -> (belief, flag)``, if given, runs first in every step on the
 previous posterior (a :class:`Gaussian`) and may replace it, e.g. by the prior when the estimate
 has become implausible (the thesis's proposal in ch. 4.3/5). ``flag`` () bool is reported per
@@ -62,6 +66,7 @@ class StateSpaceModel:
     transition_has_aux: bool = False
     prepare_update: Callable[..., PyTree] | None = None
     reset: Callable[..., PyTree] | None = None
+    noise_gain: Callable[..., Array] | None = None
 
 
 jax.tree_util.register_dataclass(
@@ -75,6 +80,7 @@ jax.tree_util.register_dataclass(
         "transition_has_aux",
         "prepare_update",
         "reset",
+        "noise_gain",
     ],
 )
 
@@ -90,7 +96,10 @@ def transition_and_jacobians(
 
     Returns ``(x_next, A, W, aux)`` with x_next (n,), A = df/dx (n, n), W = df/dw (n, nw)
     or ``None`` for additive noise (W = I, never formed), and the transition's aux output.
+    With the model's ``noise_gain`` hook, W's columns are scaled by the gain (additive noise:
+    W = diag(gain)).
     """
+    gain = None if model.noise_gain is None else model.noise_gain(params, u, t, dt)
     if model.additive_process_noise:
 
         def fx(x_):
@@ -98,7 +107,7 @@ def transition_and_jacobians(
             return x_next, (x_next, aux)
 
         A, (x_next, aux) = jax.jacfwd(fx, has_aux=True)(x)
-        return x_next, A, None, aux
+        return x_next, A, None if gain is None else jnp.diag(gain), aux
 
     def fxw(x_, w_):
         x_next, aux = _split_aux(model, model.transition(params, x_, u, t, dt, w_))
@@ -106,7 +115,7 @@ def transition_and_jacobians(
 
     w0 = jnp.zeros((nw,), dtype=x.dtype)
     (A, W), (x_next, aux) = jax.jacfwd(fxw, argnums=(0, 1), has_aux=True)(x, w0)
-    return x_next, A, W, aux
+    return x_next, A, W if gain is None else W * gain[None, :], aux
 
 
 def observation_and_jacobians(
