@@ -334,8 +334,9 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
         except Exception:  # noqa: BLE001  (an evaluation extra; never fails the log)
             errs = None
         if errs is not None:
-            more.append(f"  RMSE vs truth, filter : {pipeline.format_errors(errs.filter)}")
-            more.append(f"  RMSE vs truth, IMU only: {pipeline.format_errors(errs.imu)}")
+            more.append(f"  RMSE vs truth, filter   : {pipeline.format_errors(errs.filter)}")
+            more.append(f"  RMSE vs truth, reference: {pipeline.format_errors(errs.reference)}"
+                        " (raw IMU angles and rates; zero heights and velocities)")
         finish(Outcome(str(log), str(target), "diverged" if diverged else "done", text,
                        "diverged" if diverged else "ok", len(est.mean),
                        int(lg.skipped.get("/imu", 0)), int(lg.implausible.get("/imu", 0))), log,

@@ -42,8 +42,25 @@ class ModelChoice(str, Enum):
 
 
 class MeasChoice(str, Enum):
+    IMU = "IMU"
     FULL = "FULL"
     ACC = "ACC"
+
+
+class EstimatorChoice(str, Enum):
+    robust = "robust"
+    thesis = "thesis"
+
+
+class ImuModeChoice(str, Enum):
+    hold = "hold"
+    mask = "mask"
+
+
+ESTIMATOR_HELP = ("robust: jaxest's default (IMU measurement model, terrain, external force, "
+                  "notches); thesis: the thesis's own configuration (KON, z_full, tables "
+                  "F.5-F.7), which reproduces its findings. Default: the --params file's, "
+                  "else robust. The options below change single settings of it.")
 
 
 class PresetChoice(str, Enum):
@@ -79,37 +96,90 @@ def _progress():
                     TimeElapsedColumn(), transient=True)
 
 
-def _fitted_settings(imu_mode: str | None, imu_notch: str | None, external_force: bool | None,
-                     tuned: dict | None):
-    """The IMU mode, notch and external-force extension: as given, else the tuned file's (what
-    it was fitted with), else the thesis's (hold, no notch, no extension)."""
-    from jaxest.core.notch import parse_notch
+def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *,
+                      model: "ModelChoice | None" = None, meas: "MeasChoice | None" = None,
+                      theta: float | None = None, imu_mode: "ImuModeChoice | None" = None,
+                      imu_notch: str | None = None, external_force: bool | None = None,
+                      reset: bool | None = None, params_path: Path | None = None):
+    """The estimator a command runs: the named ``estimator``, else the tuned file's own
+    configuration (what it was fitted with), else ``robust``; then every option that was
+    given. Warns when the options change what the file was fitted with."""
+    import dataclasses
 
-    fitted = (tuned or {}).get("config", {})
-    mode = imu_mode or fitted.get("imu_mode", "hold")
-    ext = bool(fitted.get("external_force", False)) if external_force is None else external_force
-    if mode not in ("hold", "mask"):
-        raise typer.BadParameter(f"{mode!r}: must be 'hold' or 'mask'", param_hint="--imu-mode")
+    from jaxest.biped import estimator as E
+    from jaxest.core.notch import parse_notch
+    from jaxest.core.theta import ThetaConfig
+
+    fitted = (tuned or {}).get("config")
+    if estimator is not None:
+        base = E.ESTIMATORS[estimator.value]
+    elif fitted is not None:
+        try:
+            base = E.config_from_dict(fitted)
+        except (TypeError, ValueError) as exc:
+            raise typer.BadParameter(f"{params_path}: its config: {exc}", param_hint="--params")
+    else:
+        base = E.ESTIMATORS["robust"]
+    kw = {}
+    if model is not None:
+        kw["model"] = model.value
+    if meas is not None:
+        kw["meas"] = meas.value
+    if theta is not None:
+        kw["theta"] = ThetaConfig(theta=theta, solver="newton", tol=1e-9, max_iter=20)
+    if imu_mode is not None:
+        kw["imu_mode"] = imu_mode.value
+    if imu_notch is not None:
+        try:
+            kw["imu_notch"] = parse_notch(imu_notch)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--imu-notch")
+    if external_force is not None:
+        kw["external_force"] = external_force
+    if reset is not None:
+        kw["reset"] = reset
     try:
-        notch = parse_notch(imu_notch if imu_notch is not None else fitted.get("imu_notch"))
+        config = dataclasses.replace(base, **kw)
     except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--imu-notch")
-    return mode, notch, ext
+        raise typer.BadParameter(str(exc))
+    if fitted is not None:
+        was = E.config_from_dict(fitted)
+        for f in dataclasses.fields(config):
+            a, b = getattr(was, f.name), getattr(config, f.name)
+            if a != b and f.name != "reset":
+                typer.echo(f"warning: {params_path} was fitted with {f.name}={a!r}, this run "
+                           f"uses {b!r}", err=True)
+    return config
+
+
+def _load_params(params: Path | None) -> dict | None:
+    """A tuned-parameter file's contents, checked (usage error naming the entry)."""
+    if params is None:
+        return None
+    from jaxest import batch, pipeline
+
+    try:
+        tuned = pipeline.load_params(params)
+        batch.check_tuned(tuned, str(params))
+    except (OSError, ValueError) as exc:
+        raise typer.BadParameter(str(exc), param_hint="--params")
+    return tuned
 
 
 @app.command("filter")
 def filter_cmd(
     logs: List[Path] = typer.Argument(..., help="Input MCAP logs (LOG_FORMAT.md). Logs are filtered batch_size at a time as one vmap batch."),
     out: Path = typer.Option(..., "--out", "-o", help="Output: a .mcap file for one log, else a folder (each output keeps its log's file name)."),
-    model: ModelChoice = typer.Option(ModelChoice.KON, help="KON: modelled ground contact (thesis's choice); KMS: driven by the ankle force sensors."),
-    meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL: integrated IMU accelerations (eq. 3.34-3.37, thesis's choice); ACC: accelerations directly."),
-    preset: Optional[PresetChoice] = typer.Option(None, help="Q, R, P0 presets of tables F.5-F.7; default: the log's source (sim or real)."),
-    params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON from `jaxest tune`) instead of the presets."),
+    estimator: Optional[EstimatorChoice] = typer.Option(None, help=ESTIMATOR_HELP),
+    model: Optional[ModelChoice] = typer.Option(None, help="KON: modelled ground contact (both estimators); KMS: driven by the ankle force sensors (thesis sec. 2.2)."),
+    meas: Optional[MeasChoice] = typer.Option(None, help="IMU: the IMU's inclinations, rates and COM accelerations as measured (robust); FULL: integrated IMU accelerations (eq. 3.34-3.37, thesis); ACC: accelerations of T's origin (eq. 3.29)."),
+    preset: Optional[PresetChoice] = typer.Option(None, help="Source column of the thesis's tables F.5-F.7 (Q and R of its measurement models, P0 of all); default: the log's source (sim or real)."),
+    params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON from `jaxest tune`) instead of the presets; also the estimator settings it was fitted with."),
     smooth: bool = typer.Option(False, "--smooth", help="Also run the RTS smoother and write /smoothed."),
-    theta: float = typer.Option(1.0, help="Theta method of the prediction: 0 explicit Euler (thesis), 0.5 trapezoid, 1 implicit Euler (default; Newton)."),
-    imu_mode: Optional[str] = typer.Option(None, help="'hold': re-use each IMU sample at every step (thesis), for at most 0.1 s; 'mask': use each sample once. Default: the --params file's, else hold."),
-    imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (found per log), or frequencies '18,31,52' [Hz]. Default: the --params file's, else off."),
-    external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension). Default: the --params file's, else off."),
+    theta: Optional[float] = typer.Option(None, help="Theta method of the prediction: 0 explicit Euler (thesis's table F.3), 0.5 trapezoid, 1 implicit Euler with Newton (both estimators' default)."),
+    imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold: re-use each IMU sample at every step until the next (both estimators), for at most 0.1 s; mask: use each sample once."),
+    imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (robust: found per log), or frequencies '18,31,52' [Hz]."),
+    external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension; on in robust)."),
     reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension) or the filter diverges (non-finite state, covariance not positive definite)."),
     chunk: int = typer.Option(2048, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats)."),
     batch_size: int = typer.Option(8, min=1, help="Logs read, filtered and written at a time (memory ~ batch_size logs)."),
@@ -122,32 +192,14 @@ def filter_cmd(
     the run. Outputs are written atomically, and a rerun skips logs whose output is complete
     and up to date, so an interrupted batch resumes without redoing finished logs.
     """
-    from jaxest import batch, pipeline
-    from jaxest.biped import estimator as E
-    from jaxest.core.theta import ThetaConfig
+    from jaxest import batch
 
     if len(logs) > 1 and out.suffix == ".mcap":
         raise typer.BadParameter("with several logs, --out must be a folder", param_hint="--out")
-    tuned = pipeline.load_params(params) if params else None
-    try:
-        batch.check_tuned(tuned, str(params))
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--params")
-    imu_mode, notch, external_force = _fitted_settings(imu_mode, imu_notch, external_force,
-                                                       tuned)
-    config = E.EstimatorConfig(
-        model=model.value, meas=meas.value,
-        theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9, max_iter=20),
-        imu_mode=imu_mode, external_force=external_force, reset=reset, imu_notch=notch,
-    )
-    fitted = (tuned or {}).get("config", {})
-    for key, value in (("model", model.value), ("meas", meas.value), ("theta", theta),
-                       ("imu_mode", imu_mode),
-                       ("imu_notch", notch.describe() if notch else "off"),
-                       ("external_force", external_force)):
-        if key in fitted and fitted[key] != value:
-            typer.echo(f"warning: {params} was fitted with {key}={fitted[key]!r}, this run uses "
-                       f"{value!r}", err=True)
+    tuned = _load_params(params)
+    config = _estimator_config(estimator, tuned, model=model, meas=meas, theta=theta,
+                               imu_mode=imu_mode, imu_notch=imu_notch,
+                               external_force=external_force, reset=reset, params_path=params)
     settings = batch.Settings(config=config, preset=preset.value if preset else None,
                               tuned=tuned, smooth=smooth, chunk=chunk, batch_size=batch_size)
     t0 = time.perf_counter()
@@ -199,59 +251,83 @@ def plot(
 @app.command()
 def evaluate(
     logs: List[Path] = typer.Argument(..., help="Logs with /truth (e.g. data/*.mcap)."),
-    model: ModelChoice = typer.Option(ModelChoice.KON, help="KON or KMS."),
-    meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL or ACC."),
+    estimator: Optional[EstimatorChoice] = typer.Option(None, help=ESTIMATOR_HELP),
+    model: Optional[ModelChoice] = typer.Option(None, help="KON or KMS."),
+    meas: Optional[MeasChoice] = typer.Option(None, help="IMU, FULL or ACC."),
     params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON) instead of the presets."),
-    theta: float = typer.Option(1.0, help="Theta method of the prediction (0 = the thesis's explicit Euler)."),
-    imu_mode: Optional[str] = typer.Option(None, help="hold or mask (default: the --params file's, else hold)."),
-    imu_notch: Optional[str] = typer.Option(None, help="off, auto or '18,31,52' [Hz] (default: the --params file's, else off)."),
-    external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states (default: the --params file's, else off)."),
+    theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (0 = the thesis's explicit Euler)."),
+    imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold or mask."),
+    imu_notch: Optional[str] = typer.Option(None, help="off, auto or '18,31,52' [Hz]."),
+    external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Also write every figure to this JSON file: per log and state the RMSE, peak, the reference's RMSE and kind, the true RMS, the rates' lags."),
 ) -> None:
-    """Print a Markdown table of RMSE versus truth: the filter and the IMU alone, per plane."""
-    from jaxest import io, pipeline
-    from jaxest.biped import estimator as E
-    from jaxest.core.theta import ThetaConfig
+    """Print every state's errors versus truth, each beside a trivial reference.
 
-    tuned = pipeline.load_params(params) if params else None
-    imu_mode, notch, external_force = _fitted_settings(imu_mode, imu_notch, external_force,
-                                                       tuned)
-    config = E.EstimatorConfig(model=model.value, meas=meas.value,
-                               theta=ThetaConfig(theta=theta, solver="newton", tol=1e-9),
-                               imu_mode=imu_mode, imu_notch=notch,
-                               external_force=external_force)
+    For both planes' six states and the COM position and velocity: the estimate's RMSE and
+    peak error, the RMSE of the honest baseline that needs no filter (the raw IMU for the
+    angles and rates, zero for the heights and velocities, the plan's odometry for the
+    horizontal positions and the COM), their ratio and the RMS of the true value.
+    """
+    import json
+
+    from jaxest import evaluation, io, pipeline
+    from jaxest.biped import estimator as E
+    from tuning.output import write_json_atomic
+
+    tuned = _load_params(params)
+    config = _estimator_config(estimator, tuned, model=model, meas=meas, theta=theta,
+                               imu_mode=imu_mode, imu_notch=imu_notch,
+                               external_force=external_force, params_path=params)
     loaded = []
     for path in logs:
         try:
-            loaded.append(io.read_log(path, require_ft=model == ModelChoice.KMS, require_truth=True))
+            loaded.append(io.read_log(path, require_ft=config.model == "KMS", require_truth=True))
         except (io.LogFormatError, OSError) as exc:
             typer.echo(f"error: {exc}", err=True)
     if not loaded:
         raise typer.Exit(EXIT_BAD_INPUT)
-    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
-    typer.echo(f"{model.value}, {meas.value}, theta = {theta:g}, "
-               f"{'tuned ' + str(params) if params else 'thesis presets'}; RMSE in rad, rad/s, m, m/s")
+    name = "tuned " + str(params) if params else "presets"
+    typer.echo(f"estimator: {json.dumps(_describe(config))}, {name}; units SI (rad, m, s)")
     typer.echo("")
-    typer.echo("| log | estimator | " + " | ".join(keys) + " |")
-    typer.echo("| --- | --- | " + " | ".join("---:" for _ in keys) + " |")
-    for lg in loaded:
-        source = pipeline.source_preset(lg)
-        steps = pipeline.steps_from_log(lg, config)
-        est = pipeline.estimate_steps([steps], [pipeline.params_from_log(lg, source, config, tuned)],
-                                      pipeline.noise_for(source, config, tuned), config)[0]
-        errs = pipeline.truth_errors(est, steps, lg)
-        for label, e in (("filter", errs.filter), ("IMU alone", errs.imu)):
-            typer.echo(f"| {Path(lg.path).name} | {label} | " + " | ".join(f"{e[k]:.2e}" for k in keys) + " |")
+    results = {}
+    with _progress() as bar:
+        task = bar.add_task("evaluating (the first log compiles)", total=len(loaded))
+        for lg in loaded:
+            source = pipeline.source_preset(lg)
+            steps = pipeline.steps_from_log(lg, config)
+            est = pipeline.estimate_steps(
+                [steps], [pipeline.params_from_log(lg, source, config, tuned)],
+                pipeline.noise_for(source, config, tuned), config)[0]
+            results[Path(lg.path).name] = evaluation.compare(lg, est.mean, est.com_position,
+                                                             est.com_velocity)
+            bar.update(task, advance=1, description="evaluating")
+    typer.echo(evaluation.markdown(results))
+    if json_out is not None:
+        write_json_atomic(json_out, {"estimator": E.config_to_dict(config), "parameters": name,
+                                     "logs": results})
+        typer.echo(f"\nwrote {json_out}")
     if len(loaded) < len(logs):
         raise typer.Exit(EXIT_BAD_INPUT)
+
+
+def _describe(config) -> dict:
+    """The settings worth printing: the named estimator it equals or derives from, and what
+    differs from it."""
+    from jaxest.biped import estimator as E
+
+    d = E.config_to_dict(config)
+    base = E.config_to_dict(E.ESTIMATORS[d["estimator"]])
+    return {"estimator": d["estimator"], **{k: v for k, v in d.items() if base.get(k) != v}}
 
 
 @app.command()
 def tune(
     logs: List[Path] = typer.Argument(..., help="Training logs (MCAP, LOG_FORMAT.md)."),
     out: Path = typer.Option(..., "--out", "-o", help="Tuned parameters (versioned JSON) for `jaxest filter --params`."),
-    model: ModelChoice = typer.Option(ModelChoice.KON, help="KON or KMS."),
-    meas: MeasChoice = typer.Option(MeasChoice.FULL, help="FULL or ACC."),
-    objective: str = typer.Option("nll", help="nll: innovation likelihood of the IMU's inclinations and rates (no truth needed); nll_all: of every component of z, with the covariance that z_full's integrated heights and velocities have (no truth needed); truth: mean RMSE of phi, z, dphi and v per plane relative to the presets' on the training logs, plus a small NEES term (synthetic logs); rate: smooth rate trend with small phase lag."),
+    estimator: EstimatorChoice = typer.Option(EstimatorChoice.robust, help="The estimator to fit (robust, jaxest's default, or thesis); the options below change single settings of it. Recorded in the file; `jaxest filter --params` uses it."),
+    model: Optional[ModelChoice] = typer.Option(None, help="KON or KMS."),
+    meas: Optional[MeasChoice] = typer.Option(None, help="IMU, FULL or ACC."),
+    objective: str = typer.Option("nll", help="nll: innovation likelihood of the sensor components of z (under FULL the IMU's inclinations and rates; under IMU and ACC all of the IMU's) (no truth needed); nll_all: of every component of z, with the covariance that z_full's integrated heights and velocities have (no truth needed); truth: mean RMSE of phi, z, dphi and v per plane relative to the presets' on the training logs, plus a small NEES term (synthetic logs); rate: smooth rate trend with small phase lag."),
     steps: int = typer.Option(200, help="Optimisation steps (Adam)."),
     val: Optional[List[Path]] = typer.Option(None, "--val", help="Validation logs (early stopping, best-parameter choice)."),
     lr: float = typer.Option(0.05, help="Peak learning rate (log-parameters)."),
@@ -265,10 +341,10 @@ def tune(
     kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
     fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
-    imu_mode: str = typer.Option("hold", help="hold (thesis: each IMU sample re-used at every step until the next; the likelihood scores it once) or mask (the filter uses each sample once). Recorded in the file; `jaxest filter --params` uses it."),
-    external_force: bool = typer.Option(False, "--external-force", help="Fit the estimator with the thesis's external-force states (ch. 5): an unknown horizontal force at the COM as a random walk, whose Q is fitted too. Recorded in the file; `jaxest filter --params` uses it."),
+    imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold (each IMU sample re-used at every step until the next; the likelihood scores it once) or mask (the filter uses each sample once). Recorded in the file; `jaxest filter --params` uses it."),
+    external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states (ch. 5; on in robust): an unknown horizontal force at the COM as a random walk, whose Q is fitted too. Recorded in the file; `jaxest filter --params` uses it."),
     model_uncertainty: Optional[List[str]] = typer.Option(None, "--model-uncertainty", help="NAME=FACTOR (repeatable), e.g. theta_S=2: also filter every training log with that model parameter times FACTOR and times 1/FACTOR, so that the fit allows for model errors of that size (names as for --model-param)."),
-    imu_notch: str = typer.Option("auto", help="auto (default), off or '18,31,52' [Hz]: notch the IMU's structural resonances ahead of the filter, found per log (none found: nothing changes). The likelihood cannot fit R to a resonance. Recorded in the file; `jaxest filter --params` applies it."),
+    imu_notch: Optional[str] = typer.Option(None, help="auto (robust's), off (thesis's) or '18,31,52' [Hz]: notch the IMU's structural resonances ahead of the filter, found per log (none found: nothing changes). The likelihood cannot fit R to a resonance. Recorded in the file; `jaxest filter --params` applies it."),
 ) -> None:
     """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
     from tuning.cli import parse_uncertainty, tune_command
@@ -278,13 +354,15 @@ def tune(
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--model-uncertainty")
     code = tune_command(
-        [str(p) for p in logs], str(out), model=model.value, meas=meas.value, objective=objective,
+        [str(p) for p in logs], str(out), estimator=estimator.value,
+        model=model.value if model else None, meas=meas.value if meas else None,
+        objective=objective,
         steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
         theta=theta, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
-        fit_r=fit_r, imu_mode=imu_mode, imu_notch=imu_notch, model_uncertainty=uncertainty,
-        external_force=external_force)
+        fit_r=fit_r, imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
+        model_uncertainty=uncertainty, external_force=external_force)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)
 
@@ -338,16 +416,17 @@ def demo(
     out: Path = typer.Option(Path("demo"), "--out", "-o", help="Folder for the log, the estimate and the plot."),
     seed: int = typer.Option(0, help="Random seed of the simulated walk."),
     duration: float = typer.Option(6.0, help="Simulated time in seconds."),
+    estimator: EstimatorChoice = typer.Option(EstimatorChoice.robust, help="robust (jaxest's default) or thesis."),
 ) -> None:
     """The main job on an embedded default: simulate a walk, filter it, print errors, plot."""
-    from jaxest import io, pipeline, plots, synthetic
+    from jaxest import evaluation, io, pipeline, plots, synthetic
     from jaxest.biped import estimator as E
     from jaxest.biped import simulate as sim_mod
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     log_path, est_path, fig_path = out / "walk.mcap", out / "walk_estimate.mcap", out / "walk.png"
-    config = E.EstimatorConfig()
+    config = E.ESTIMATORS[estimator.value]
     # compile the filter on the second core while the simulator compiles and runs
     warm = threading.Thread(target=pipeline.compile_estimator, args=(config,), daemon=True)
     warm.start()
@@ -361,9 +440,8 @@ def demo(
                                   pipeline.noise_for("SIM", config), config, smooth=False)[0]
     pipeline.write_outputs(est_path, log, est)
     errs = pipeline.truth_errors(est, steps, log)
-    typer.echo(f"filtered (KON, z_full, implicit Euler + Newton, SIM presets) -> {est_path}")
-    typer.echo(f"  RMSE vs truth, filter  : {pipeline.format_errors(errs.filter)}")
-    typer.echo(f"  RMSE vs truth, IMU only: {pipeline.format_errors(errs.imu)}")
+    typer.echo(f"filtered with the {estimator.value} estimator -> {est_path}")
+    typer.echo(evaluation.markdown({"walk": errs.table}))
     lags = plots.plot_estimate(est_path, fig_path, log_path)
     typer.echo("  phase lag of the rate estimate: " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in lags.items()))
     typer.echo(f"plot written: {fig_path}  ({time.perf_counter() - t0:.1f} s in all)")

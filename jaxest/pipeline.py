@@ -1,6 +1,6 @@
 """From logs to estimates: the main job behind ``jaxest filter``, usable from Python too.
 
-``estimate_logs`` filters a batch of logs as one ``vmap`` batch, in time chunks of a fixed
+:func:`estimate_steps` filters a batch of logs as one ``vmap`` batch, in time chunks of a fixed
 length, so that memory stays bounded for long logs and one compilation serves every chunk
 (logs of unequal length are padded with masked steps). It keeps what users read: the
 estimates, the covariance diagonals, the COM (eq. 3.42), the log-likelihood terms, NIS and the
@@ -21,7 +21,6 @@ import numpy as np
 
 from jaxest import io
 from jaxest.biped import estimator as E
-from jaxest.biped import imu as imu_mod
 from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
 from jaxest.core import data as core_data
@@ -328,68 +327,41 @@ def health_text(est: LogEstimate, log: io.Log | None = None) -> str:
 
 
 class Errors(NamedTuple):
-    """RMSE per plane versus truth: keys like 'phi_V', 'dphi_S', 'z_V', 'v_S' (horizontal
-    velocity dy_V / dx_S)."""
+    """Errors versus truth (:func:`truth_errors`).
+
+    filter, reference: RMSE per state of :data:`jaxest.evaluation.STATES` (``phi_V``,
+    ``z_V``, ``y_V``, ``dphi_V``, ``dz_V``, ``dy_V``, the same for S, ``com_x`` ..
+    ``vcom_z``) of the estimate and of the trivial reference (raw IMU, zero or the plan,
+    :data:`jaxest.evaluation.REFERENCES`). table: the full comparison
+    (:func:`jaxest.evaluation.compare`: peaks, truth RMS, the rates' lags).
+    """
 
     filter: dict
-    imu: dict
+    reference: dict
+    table: dict
+
+
+SUMMARY_STATES = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "dz_V", "dz_S",
+                  "dy_V", "dx_S")
+"""The states of the one-line summary (:func:`format_errors`)."""
 
 
 def format_errors(errs: dict) -> str:
-    """One line of an :class:`Errors` dict: ``phi_V=... phi_S=... ... v_S=...``."""
-    keys = ("phi_V", "phi_S", "dphi_V", "dphi_S", "z_V", "z_S", "v_V", "v_S")
-    return "  ".join(f"{k}={errs[k]:.2e}" for k in keys)
+    """One line of an :class:`Errors` dict: ``phi_V=... phi_S=... ... dx_S=...``."""
+    return "  ".join(f"{k}={errs[k]:.2e}" for k in SUMMARY_STATES)
 
 
-def truth_errors(est: LogEstimate, steps: Steps, log: io.Log) -> Errors | None:
-    """RMSE of the estimate and of the raw IMU alone versus ``/truth`` (None without truth).
+def truth_errors(est: LogEstimate, steps: Steps | None, log: io.Log) -> Errors | None:
+    """Every state's RMSE versus ``/truth`` for the estimate and for the trivial reference
+    (:mod:`jaxest.evaluation`), or None without truth. ``steps`` is not needed (kept for
+    the callers' convenience)."""
+    from jaxest import evaluation
 
-    "IMU alone": the measured inclinations and rates (eq. E.1-E.4), and for z and the
-    horizontal velocity the IMU accelerations of T's origin integrated from the true initial
-    state (dead reckoning), which is what the IMU offers without a model.
-    """
-    if log.truth is None:
+    table = evaluation.compare(log, est.mean, est.com_position, est.com_velocity)
+    if table is None:
         return None
-    ok = np.asarray(log.truth.mask, bool)
-    tv, ts = np.asarray(log.truth.x_V), np.asarray(log.truth.x_S)
-    m = est.mean
-
-    def rmse(a, b):
-        d = (np.asarray(a) - np.asarray(b))[ok]
-        return float(np.sqrt(np.mean(d**2)))
-
-    filt = {
-        "phi_V": rmse(m[:, 0], tv[:, 0]), "phi_S": rmse(m[:, 6], ts[:, 0]),
-        "dphi_V": rmse(m[:, 3], tv[:, 3]), "dphi_S": rmse(m[:, 9], ts[:, 3]),
-        "z_V": rmse(m[:, 1], tv[:, 1]), "z_S": rmse(m[:, 7], ts[:, 1]),
-        "v_V": rmse(m[:, 5], tv[:, 5]), "v_S": rmse(m[:, 11], ts[:, 5]),
-    }
-    imu = steps.u.imu
-    acc = _imu_dead_reckoning(steps, tv, ts)
-    raw = {
-        "phi_V": rmse(imu.phi[:, 0], tv[:, 0]), "phi_S": rmse(imu.phi[:, 1], ts[:, 0]),
-        "dphi_V": rmse(imu.dphi[:, 0], tv[:, 3]), "dphi_S": rmse(imu.dphi[:, 1], ts[:, 3]),
-        "z_V": rmse(acc["z"], tv[:, 1]), "z_S": rmse(acc["z"], ts[:, 1]),
-        "v_V": rmse(acc["vy"], tv[:, 5]), "v_S": rmse(acc["vx"], ts[:, 5]),
-    }
-    return Errors(filt, raw)
-
-
-def _imu_dead_reckoning(steps: Steps, tv: np.ndarray, ts: np.ndarray) -> dict:
-    """Integrate the IMU accelerations of T's origin (E.6-E.8, with the measured angles)."""
-    u = steps.u
-    xV = jnp.zeros((u.imu.phi.shape[0], 6)).at[:, 0].set(u.imu.phi[:, 0]).at[:, 3].set(
-        u.imu.dphi[:, 0])
-    xS = jnp.zeros_like(xV).at[:, 0].set(u.imu.phi[:, 1]).at[:, 3].set(u.imu.dphi[:, 1])
-    aV, aS = imu_mod.plane_accelerations(u.imu.acc, xV, xS, u.V.r_com, u.V.dr_com, u.V.ddr_com)
-    dt = np.asarray(steps.dt)
-    az = 0.5 * (np.asarray(aV[:, 2]) + np.asarray(aS[:, 2]))
-    vz = tv[0, 4] + np.cumsum(az * dt)
-    return {
-        "z": tv[0, 1] + np.cumsum(vz * dt),
-        "vy": tv[0, 5] + np.cumsum(np.asarray(aV[:, 1]) * dt),
-        "vx": ts[0, 5] + np.cumsum(np.asarray(aS[:, 0]) * dt),
-    }
+    return Errors({k: v["rmse"] for k, v in table.items()},
+                  {k: v["reference_rmse"] for k, v in table.items()}, table)
 
 
 def write_outputs(

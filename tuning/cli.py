@@ -6,6 +6,7 @@ them; it prints a summary and returns an exit code (0 ok, 2 bad input).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from typing import Mapping, Sequence
@@ -18,7 +19,6 @@ from jaxest import io, pipeline
 from jaxest.biped import estimator as E
 from jaxest.core.notch import parse_notch
 from jaxest.core.paths import get_path, set_path
-from jaxest.core.theta import ThetaConfig
 from tuning import objectives as O
 from tuning import output
 from tuning.fit import FitConfig, fit
@@ -33,12 +33,14 @@ SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "v_V": 5,
 and horizontal velocity per plane (v = dy_V, dx_S). The horizontal positions are left out:
 nothing measures them under z_acc, and they drift under any Q."""
 
-SENSOR_COMPONENTS: dict[str, tuple[int, ...]] = {"FULL": (0, 3, 6, 9)}
+SENSOR_COMPONENTS: dict[str, tuple[int, ...]] = {"FULL": (0, 3, 6, 9), "ACC": tuple(range(8)),
+                                               "IMU": tuple(range(8))}
 """Components of z the likelihood scores, per measurement model: under z_full the IMU's
 inclinations and rates. z_full's heights, positions and their rates are integrated from the
 filter's own last estimate (eq. 3.34-3.36), so their innovations measure the model against
 itself; their likelihood only grows as their R shrinks. Their R keeps its preset value.
-z_acc's components are all sensor data."""
+The eight components of z_acc and of the IMU model are all sensor data; the terrain's
+stance-gap rows after them are a constraint, not a sensor, and keep their R too."""
 
 NEES_WEIGHT = 0.01
 """Weight of the NEES calibration term of the truth objective (keeps P honest without
@@ -140,30 +142,43 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
                         length=T)
 
 
-def estimator_config(model: str = "KON", meas: str = "FULL", *, theta: float | None = None,
-                     external_force: bool = False, imu_mode: str = "hold",
+def estimator_config(model: str | None = None, meas: str | None = None, *,
+                     estimator: str = "robust", theta: float | None = None,
+                     external_force: bool | None = None, imu_mode: str | None = None,
                      imu_notch: str | None = None) -> E.EstimatorConfig:
-    """The estimator a fit is for, from the command line's spellings (``theta`` None: the
-    estimator's implicit Euler; ``imu_notch`` as :func:`jaxest.core.notch.parse_notch`).
+    """The estimator a fit is for: the named ``estimator`` (:data:`jaxest.biped.estimator.
+    ESTIMATORS`) with every setting given (None keeps its own), in the command line's
+    spellings (``theta`` the theta-method parameter; ``imu_notch`` as
+    :func:`jaxest.core.notch.parse_notch`).
 
     Raises:
-        ValueError: an ``imu_notch`` that is not off, auto or frequencies.
+        ValueError: an unknown estimator, or an ``imu_notch`` that is not off, auto or
+            frequencies.
     """
+    if estimator not in E.ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; use one of {', '.join(E.ESTIMATORS)}")
+    base = E.ESTIMATORS[estimator]
     kw = {}
     if theta is not None:
-        base = E.EstimatorConfig().theta
-        kw["theta"] = ThetaConfig(theta=float(theta), solver=base.solver, tol=base.tol,
-                                  max_iter=base.max_iter)
-    return E.EstimatorConfig(model=model.upper(), meas=meas.upper(),
-                             external_force=external_force, imu_mode=imu_mode,
-                             imu_notch=parse_notch(imu_notch), **kw)
+        kw["theta"] = base.theta._replace(theta=float(theta))
+    if model is not None:
+        kw["model"] = model.upper()
+    if meas is not None:
+        kw["meas"] = meas.upper()
+    if external_force is not None:
+        kw["external_force"] = bool(external_force)
+    if imu_mode is not None:
+        kw["imu_mode"] = imu_mode
+    if imu_notch is not None:
+        kw["imu_notch"] = parse_notch(imu_notch)
+    return dataclasses.replace(base, **kw)
 
 
 def tune_command(
     logs: list[str],
     out: str,
-    model: str = "KON",
-    meas: str = "FULL",
+    model: str | None = None,
+    meas: str | None = None,
     objective: str = "nll",
     steps: int = 200,
     val: list[str] | None = None,
@@ -174,8 +189,9 @@ def tune_command(
     checkpoint: str | None = None,
     remat_chunk: int | None = None,
     *,
+    estimator: str = "robust",
     source: str | None = None,
-    external_force: bool = False,
+    external_force: bool | None = None,
     kind: str = "diag",
     share_planes: bool = False,
     fit_p0: bool = False,
@@ -183,7 +199,7 @@ def tune_command(
     theta: float | None = None,
     warmup: int = 10,
     fit_r: bool = True,
-    imu_mode: str = "hold",
+    imu_mode: str | None = None,
     imu_notch: str | None = None,
     model_uncertainty: Mapping[str, float] | None = None,
     patience: int | None = None,
@@ -224,8 +240,9 @@ def tune_command(
         print("error: no training logs given", file=err)
         return 2
     try:
-        config = estimator_config(model, meas, theta=theta, external_force=external_force,
-                                  imu_mode=imu_mode, imu_notch=imu_notch)
+        config = estimator_config(model, meas, estimator=estimator, theta=theta,
+                                  external_force=external_force, imu_mode=imu_mode,
+                                  imu_notch=imu_notch)
         need_truth = objective == "truth"
         # hold mode re-uses each IMU sample at every step until the next: the likelihood
         # scores each sample once, at the step it arrived
@@ -251,6 +268,8 @@ def tune_command(
 
     noise0 = E.noise_preset(src[0], config)
     components = SENSOR_COMPONENTS.get(config.meas) if objective == "nll" else None
+    if components is not None and len(components) == config.m:
+        components = None  # every component: the plain likelihood
     frozen_r = frozen_r_mask(config.m, components, fit_r)
     try:
         param = biped_parameterization(config, noise0, base_params, kind=kind,

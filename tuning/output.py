@@ -88,12 +88,12 @@ def params_dict(
 
 
 def estimator_config_dict(config: Any, source: str | None = None) -> dict:
-    """The ``config`` entry for a :class:`jaxest.biped.estimator.EstimatorConfig`."""
-    out = {"model": config.model, "meas": config.meas,
-           "external_force": bool(config.external_force), "n": int(config.n),
-           "m": int(config.m), "imu_mode": config.imu_mode,
-           "imu_notch": config.imu_notch.describe() if config.imu_notch else "off",
-           "theta": float(config.theta.theta), "solver": config.theta.solver}
+    """The ``config`` entry for a :class:`jaxest.biped.estimator.EstimatorConfig`: every
+    field (:func:`jaxest.biped.estimator.config_to_dict`, which
+    :func:`~jaxest.biped.estimator.config_from_dict` reads back), with ``n`` and ``m``."""
+    from jaxest.biped.estimator import config_to_dict
+
+    out = {**config_to_dict(config), "n": int(config.n), "m": int(config.m)}
     if source is not None:
         out["source"] = source
     return out

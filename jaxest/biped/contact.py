@@ -84,6 +84,15 @@ def spring_force(g_N: Array, cp: ContactParams) -> Array:
     return _one_sided_quadratic(_f64(g_N), cp.c_cont, cp.gN_grenz)  # C.14-C.16 / C.4
 
 
+def static_penetration(force: Array, cp: ContactParams) -> Array:
+    """The gap g_N (< 0) [m] at which the spring alone carries ``force`` [N] (> 0): the
+    inverse of :func:`spring_force` (the damper carries nothing at rest)."""
+    F = _f64(force)
+    quad = -jnp.sqrt(2.0 * cp.gN_grenz * jnp.maximum(F, 0.0) / cp.c_cont)
+    lin = -(F / cp.c_cont + 0.5 * cp.gN_grenz)
+    return jnp.where(F <= 0.5 * cp.c_cont * cp.gN_grenz, quad, lin)
+
+
 def damper_intermediate(dg_N: Array, cp: ContactParams) -> Array:
     """Damper intermediate F~_d(dg_N) [N], eq. C.5 with C.17–C.19.
 

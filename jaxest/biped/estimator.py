@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxest  # noqa: F401  (float64)
+from jaxest.biped import contact as _contact
 from jaxest.biped import dynamics as dyn
 from jaxest.biped import imu as imu_mod
 from jaxest.biped import kinematics as kin
@@ -88,6 +89,7 @@ class EstimatorConfig:
     ground_relax: float = 0.1
     sole_centre: bool = True
     pads_per_point: float = 2.0
+    settled_prior: bool = True
 
     @classmethod
     def thesis(cls, **overrides) -> "EstimatorConfig":
@@ -95,7 +97,8 @@ class EstimatorConfig:
         step, table F.2's contact law per planar point, no notch, none of jaxest's
         extensions; with ``overrides`` (e.g. ``meas="ACC"``)."""
         base = dict(meas="FULL", external_force=False, imu_notch=None, switch_height=False,
-                    terrain=False, sole_centre=False, pads_per_point=1.0)
+                    terrain=False, sole_centre=False, pads_per_point=1.0,
+                    settled_prior=False)
         base.update(overrides)
         return cls(**base)
 
@@ -131,6 +134,62 @@ class EstimatorConfig:
     def ground_index(self) -> int | None:
         """Index of the right foot's ground height (the left foot's follows), or None."""
         return N_BASE + (2 if self.external_force else 0) if self.terrain else None
+
+
+ESTIMATORS: dict[str, EstimatorConfig] = {
+    "robust": EstimatorConfig(),
+    "thesis": EstimatorConfig.thesis(),
+}
+"""The named estimators (``jaxest filter --estimator NAME``): ``robust`` is jaxest's default,
+``thesis`` the thesis's own configuration."""
+
+
+def config_to_dict(config: EstimatorConfig) -> dict:
+    """Every field of ``config`` as JSON-ready values (``theta`` and ``imu_notch`` as dicts,
+    ``imu_notch`` None when off), with ``"estimator"``: the name of the named estimator it
+    equals, else the one it was derived from ("robust" or "thesis", by ``meas``)."""
+    out = {}
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        if hasattr(v, "_asdict"):  # ThetaConfig
+            v = dict(v._asdict())
+        elif dataclasses.is_dataclass(v):  # NotchConfig
+            v = {k: list(x) if isinstance(x, tuple) else x for k, x in dataclasses.asdict(v).items()}
+        out[f.name] = v
+    name = next((k for k, c in ESTIMATORS.items() if c == config),
+                "robust" if config.meas == "IMU" else "thesis")
+    return {"estimator": name, **out}
+
+
+def config_from_dict(d: dict) -> EstimatorConfig:
+    """The configuration :func:`config_to_dict` wrote. Fields it does not name keep the value
+    of its ``"estimator"``; without that key (files written before jaxest's own estimator),
+    the thesis's. Older spellings are read too: ``theta`` as the theta-method parameter (with
+    ``solver``), ``imu_notch`` as the command line's ``off``/``auto``/frequencies; other
+    keys (``n``, ``m``, ``source``) are ignored."""
+    from jaxest.core.notch import parse_notch
+
+    base = ESTIMATORS.get(d.get("estimator", "thesis"))
+    if base is None:
+        raise ValueError(f"unknown estimator {d['estimator']!r}; known: {', '.join(ESTIMATORS)}")
+    kw = {}
+    for f in dataclasses.fields(EstimatorConfig):
+        if f.name not in d:
+            continue
+        v = d[f.name]
+        if f.name == "theta":
+            if isinstance(v, dict):
+                v = ThetaConfig(**v)
+            else:
+                v = base.theta._replace(theta=float(v), solver=d.get("solver", base.theta.solver))
+        elif f.name == "imu_notch":
+            if isinstance(v, dict):
+                v = NotchConfig(**{k: tuple(x) if isinstance(x, list) else x
+                                   for k, x in v.items()})
+            elif isinstance(v, str):
+                v = parse_notch(v)
+        kw[f.name] = v
+    return dataclasses.replace(base, **kw)
 
 
 class EstimatorParams(NamedTuple):
@@ -528,22 +587,29 @@ def _ground_gain_factory(config: EstimatorConfig):
 
 
 # --------------------------------------------------------------------------- presets
-def noise_preset(source: str, config: EstimatorConfig, *, force_std: float = 20.0,
-                 ground_std: float = 2e-3) -> Noise:
-    """Q (table F.5) and R (table F.6) of the thesis for the configured variant, both planes.
+def noise_preset(source: str, config: EstimatorConfig, *, force_std: float | None = None
+                 ) -> Noise:
+    """Q and R of both planes for the configured variant: the thesis's tables F.5/F.6 for
+    z_full and z_acc, jaxest's own for the IMU measurement model (:func:`params.preset
+    <jaxest.biped.params.preset>`).
 
-    With the external-force extension, the force states get a random walk of ``force_std``
-    [N] per step.
+    Extension blocks: the external-force states a random walk of ``force_std`` [N] per step
+    (default: 20 N with the thesis's tables, :data:`~jaxest.biped.params.IMU_FORCE_Q` with
+    jaxest's); the terrain states :data:`~jaxest.biped.params.GROUND_Q` per step of swing,
+    their stance-gap rows :data:`~jaxest.biped.params.GAP_R`.
     """
     pv = bparams.preset(source, config.model, config.meas, "V")
     ps = bparams.preset(source, config.model, config.meas, "S")
-    Q = jax.scipy.linalg.block_diag(pv.Q, ps.Q)
-    R = jax.scipy.linalg.block_diag(pv.R, ps.R)
+    Q = [pv.Q, ps.Q]
+    R = [pv.R, ps.R]
     if config.external_force:
-        Q = jax.scipy.linalg.block_diag(Q, jnp.eye(2) * force_std**2)
+        fq = (bparams.IMU_FORCE_Q if config.meas == "IMU" else 20.0**2) if force_std is None \
+            else force_std**2
+        Q.append(jnp.eye(2) * fq)
     if config.terrain:
-        Q = jax.scipy.linalg.block_diag(Q, jnp.eye(2) * ground_std**2)
-    return Noise(Q, R)
+        Q.append(jnp.eye(2) * bparams.GROUND_Q)
+        R.append(jnp.eye(4) * bparams.GAP_R)
+    return Noise(jax.scipy.linalg.block_diag(*Q), jax.scipy.linalg.block_diag(*R))
 
 
 def default_params(
@@ -557,13 +623,14 @@ def default_params(
     """Parameters with the thesis's values: tables F.1-F.3 and P0 of table F.7.
 
     The contact law's stiffness and damping are table F.2's times ``config.pads_per_point``
-    (the pads one planar contact point stands for). ``x0`` is the reset target
-    (inclinations and rates are replaced by the measurement at a reset): zero offsets of T
-    in I.
+    (the pads one planar contact point stands for). ``x0`` is the prior's mean and the reset
+    target (inclinations and rates are replaced by the measurement): zero offsets of T in
+    I; with ``config.settled_prior`` its heights are the contact's static penetration with
+    the weight on both feet (the model at rest), so that the filter does not start with a
+    fall onto the springs.
     """
-    meas = "ACC" if config.meas == "IMU" else config.meas  # table F.7 depends on neither
-    pv = bparams.preset(source, config.model, meas, "V")
-    ps = bparams.preset(source, config.model, meas, "S")
+    pv = bparams.preset(source, config.model, config.meas, "V")
+    ps = bparams.preset(source, config.model, config.meas, "S")
     P0 = jax.scipy.linalg.block_diag(pv.P0, ps.P0)
     if config.external_force:
         P0 = jax.scipy.linalg.block_diag(P0, jnp.eye(2) * force_std0**2)
@@ -573,10 +640,14 @@ def default_params(
         c = biped.contact
         biped = biped._replace(contact=c._replace(c_cont=c.c_cont * config.pads_per_point,
                                                   d_cont=c.d_cont * config.pads_per_point))
+    x0 = jnp.zeros(config.n)
+    if config.settled_prior and config.model == "KON":
+        z0 = _contact.static_penetration(biped.robot.m * biped.robot.g / 4.0, biped.contact)
+        x0 = x0.at[1].set(z0).at[7].set(z0)
     return EstimatorParams(
         biped=biped,
         gamma=jnp.asarray(bparams.FILTER.gamma, jnp.float64),
-        x0=jnp.zeros(config.n),
+        x0=x0,
         P0=P0,
     )
 

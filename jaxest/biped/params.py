@@ -260,6 +260,28 @@ _R_DIAG: dict[tuple[str, str, str, str], tuple[float, ...]] = {
     ("REAL", "KMS", "ACC", "S"): (1e-4, 1e-3, 1e2, 1e3),
 }
 
+_Q_DIAG_IMU: tuple[float, ...] = (1e-8, 1e-12, 1e-12, 3e-5, 3e-6, 3e-6)
+_R_DIAG_IMU: tuple[float, ...] = (1e-6, 1e-4, 0.3, 0.3)
+"""jaxest's own presets of the IMU measurement model (``meas="IMU"``: the inclination, its
+rate and the two COM accelerations of the plane, not in the thesis), the same for both
+planes, for simulation and real data alike. R is the sensors' level: an inclination good to
+1 mrad, a (notched) gyro to 0.01 rad/s, an accelerometer to 0.55 m/s^2 (noise, the
+vibration that the notches leave, the planar model's error). Q says the model is good to
+about 0.015 rad/s^2 and 0.9 m/s^2 per 2 ms step in the rates and velocities, and is exact in
+the positions and angles given the rates. Chosen on development logs of the 3-D simulator
+(README, "Estimates that stay right when the model is wrong"), not on the held-out ones."""
+
+IMU_FORCE_Q = 0.45**2
+"""[N^2 per step] The external-force states' random walk under the IMU presets (a likelihood
+fit's value on the 3-D simulator's logs; the thesis's ch. 5 proposal has no number)."""
+
+GROUND_Q = 2e-3**2
+"""[m^2 per step of swing] The terrain states' random walk while their foot swings."""
+
+GAP_R = 1e-3**2
+"""[m^2] The stance-gap rows' noise: the plan's stance timing and the foot's geometry are
+good to about a millimetre."""
+
 _P0_DIAG: dict[tuple[str, str], tuple[float, ...]] = {
     # table F.7: depends on the source and the plane only
     ("SIM", "V"): (1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6),
@@ -297,7 +319,9 @@ def preset(source: Source, model: Model, meas: Meas, plane: Plane) -> NoisePrese
     Args:
         source: ``"SIM"`` (simulation environment) or ``"REAL"`` (real robot).
         model:  ``"KMS"`` (force-sensor model, sec. 2.2) or ``"KON"`` (modelled contact, 2.3).
-        meas:   ``"ACC"`` (z_acc, eq. 3.29–3.31) or ``"FULL"`` (z_full, eq. 3.34–3.37).
+        meas:   ``"ACC"`` (z_acc, eq. 3.29–3.31) or ``"FULL"`` (z_full, eq. 3.34–3.37); or
+                ``"IMU"``, jaxest's measurement model, whose Q and R are jaxest's own
+                (:data:`_R_DIAG_IMU`; P0 from table F.7).
         plane:  ``"V"`` (front view, YZ) or ``"S"`` (side view, XZ).
 
     Returns:
@@ -306,12 +330,15 @@ def preset(source: Source, model: Model, meas: Meas, plane: Plane) -> NoisePrese
     """
     s = _check("source", source, ("SIM", "REAL"))
     mo = _check("model", model, ("KMS", "KON"))
-    me = _check("meas", meas, ("ACC", "FULL"))
+    me = _check("meas", meas, ("ACC", "FULL", "IMU"))
     p = _check("plane", plane, ("V", "S"))
-    key = (s, mo, me, p)
+    if me == "IMU":
+        q, r = _Q_DIAG_IMU, _R_DIAG_IMU
+    else:
+        q, r = _Q_DIAG[(s, mo, me, p)], _R_DIAG[(s, mo, me, p)]
     return NoisePreset(
-        Q=jnp.diag(jnp.asarray(_Q_DIAG[key], dtype=jnp.float64)),
-        R=jnp.diag(jnp.asarray(_R_DIAG[key], dtype=jnp.float64)),
+        Q=jnp.diag(jnp.asarray(q, dtype=jnp.float64)),
+        R=jnp.diag(jnp.asarray(r, dtype=jnp.float64)),
         P0=jnp.diag(jnp.asarray(_P0_DIAG[(s, p)], dtype=jnp.float64)),
     )
 

@@ -535,10 +535,7 @@ def _truth_params(truth_params: Any, d: Disturbance) -> TruthParams:
 
 def static_sink(robot: RobotParams, cp: ContactParams) -> Array:
     """Static penetration [m] (< 0) of 8 equally loaded corners carrying m g."""
-    F = robot.m * robot.g / 8.0
-    quad = -jnp.sqrt(2.0 * cp.gN_grenz * F / cp.c_cont)
-    lin = -(F / cp.c_cont + 0.5 * cp.gN_grenz)
-    return jnp.where(F <= 0.5 * cp.c_cont * cp.gN_grenz, quad, lin)
+    return _contact.static_penetration(robot.m * robot.g / 8.0, cp)
 
 
 def nominal_robot() -> dict:

@@ -1,0 +1,162 @@
+"""Estimates against the truth of a synthetic log, every state beside a trivial reference.
+
+What :func:`compare` reports, per log, for each of the twelve plane states (LOG_FORMAT.md:
+``phi_V, z_V, y_V, dphi_V, dz_V, dy_V`` and ``phi_S, z_S, x_S, dphi_S, dz_S, dx_S``) and the
+COM position and velocity in I (``com_x .. com_z``, ``vcom_x .. vcom_z``, eq. 3.42):
+
+* ``rmse`` and ``peak`` (largest absolute error) of the estimate;
+* ``reference_rmse`` of the honest baseline that needs no filter (:data:`REFERENCES`):
+  the raw IMU for the inclinations and their rates (eq. E.1-E.4, no notch), zero for the
+  height, the vertical and the horizontal velocity (T sits at the stance foot: it stays on
+  the floor and does not move unless the foot slips), the plan's own odometry (the
+  stance-switch shifts, eq. 3.38) for the horizontal position, and for the COM the plan's
+  trajectory placed with that reference state;
+* ``truth_rms``: the RMS of the true value itself (an error below it beats reporting 0);
+* for the rates, ``lag``: the delay [s] of the estimate behind the truth (cross-correlation
+  peak, :func:`jaxest.plots.phase_lag`), and ``reference_lag`` of the raw gyro.
+
+Everything is plain numpy on a log's arrays; :func:`compare` is what ``jaxest evaluate``,
+the demo, ``tuning.study`` and ``benchmarks/bench_robustness.py`` report.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxest import io
+from jaxest.biped import estimator as E
+from jaxest.plots import phase_lag
+
+PLANE_STATES: tuple[str, ...] = ("phi_V", "z_V", "y_V", "dphi_V", "dz_V", "dy_V",
+                                 "phi_S", "z_S", "x_S", "dphi_S", "dz_S", "dx_S")
+"""The twelve plane states in the estimator's order (LOG_FORMAT.md)."""
+
+COM_STATES: tuple[str, ...] = ("com_x", "com_y", "com_z", "vcom_x", "vcom_y", "vcom_z")
+"""The COM position and velocity in I (eq. 3.42)."""
+
+STATES: tuple[str, ...] = PLANE_STATES + COM_STATES
+
+UNITS: dict[str, str] = {
+    **{s: u for p in "VS" for s, u in ((f"phi_{p}", "rad"), (f"dphi_{p}", "rad/s"),
+                                       (f"z_{p}", "m"), (f"dz_{p}", "m/s"))},
+    "y_V": "m", "dy_V": "m/s", "x_S": "m", "dx_S": "m/s",
+    **{s: "m" for s in COM_STATES[:3]}, **{s: "m/s" for s in COM_STATES[3:]},
+}
+
+REFERENCES: dict[str, str] = {
+    **{f"phi_{p}": "raw IMU" for p in "VS"}, **{f"dphi_{p}": "raw gyro" for p in "VS"},
+    **{f"z_{p}": "zero" for p in "VS"}, **{f"dz_{p}": "zero" for p in "VS"},
+    "y_V": "plan odometry", "x_S": "plan odometry", "dy_V": "zero", "dx_S": "zero",
+    **{s: "plan" for s in COM_STATES},
+}
+"""The trivial reference each state is shown beside (see the module docstring)."""
+
+
+class Reference(NamedTuple):
+    """The reference estimate of a log: ``x`` (T, 12) plane states, ``com`` (T, 3) and
+    ``vcom`` (T, 3) in I."""
+
+    x: np.ndarray
+    com: np.ndarray
+    vcom: np.ndarray
+
+
+def plan_odometry(log: io.Log) -> np.ndarray:
+    """(T, 2) horizontal position of T in I, (x_S, y_V), from the plan alone: zero at the
+    start, then moved by every stance switch's shift and turned by its yaw (eq. 3.38)."""
+    shift = np.asarray(log.switch_shift, float)
+    yaw = np.asarray(log.switch_yaw, float)
+    pos = np.zeros(2)
+    out = np.empty((shift.shape[0], 2))
+    for k in range(shift.shape[0]):
+        if log.switch[k]:
+            c, s = np.cos(yaw[k]), np.sin(yaw[k])
+            p = pos + shift[k]
+            pos = np.array([c * p[0] + s * p[1], -s * p[0] + c * p[1]])
+        out[k] = pos
+    return out
+
+
+def reference(log: io.Log) -> Reference:
+    """The trivial reference of a log (see the module docstring)."""
+    steps = E.prepare_steps(
+        {k: getattr(log, k) for k in _plan_fields()}, _imu(log), log.imu_mask, log.t, log.dt,
+        E.EstimatorConfig.thesis(), g=float(log.robot.get("g", 9.81)))
+    imu = steps.u.imu
+    T = int(np.asarray(log.t).shape[0])
+    odo = plan_odometry(log)
+    x = np.zeros((T, 12))
+    x[:, 0], x[:, 3] = np.asarray(imu.phi[:, 0]), np.asarray(imu.dphi[:, 0])
+    x[:, 6], x[:, 9] = np.asarray(imu.phi[:, 1]), np.asarray(imu.dphi[:, 1])
+    x[:, 8], x[:, 2] = odo[:, 0], odo[:, 1]
+    gamma = jnp.asarray(0.5)
+    com, vcom = jax.vmap(lambda xx, u: E.com_estimate(xx, u, gamma))(jnp.asarray(x), steps.u)
+    return Reference(x, np.asarray(com), np.asarray(vcom))
+
+
+def _plan_fields():
+    from jaxest.biped.gait import PLAN_FIELDS
+
+    return PLAN_FIELDS
+
+
+def _imu(log: io.Log) -> dict:
+    return {"orientation": log.imu_orientation, "angular_velocity": log.imu_angular_velocity,
+            "linear_acceleration": log.imu_linear_acceleration}
+
+
+def compare(log: io.Log, mean: np.ndarray, com: np.ndarray, vcom: np.ndarray,
+            ref: Reference | None = None) -> dict[str, dict[str, float | str]] | None:
+    """Per state of :data:`STATES`: ``rmse``, ``peak``, ``reference_rmse``, ``reference``
+    (its kind), ``truth_rms``, ``unit``, and for the rates ``lag``/``reference_lag`` [s];
+    over the steps with truth. None for a log without ``/truth``.
+
+    mean: (T, >= 12) estimated states; com, vcom: (T, 3) the estimated COM in I.
+    """
+    if log.truth is None:
+        return None
+    ok = np.asarray(log.truth.mask, bool)
+    truth = np.concatenate([np.asarray(log.truth.x_V), np.asarray(log.truth.x_S),
+                            np.asarray(log.truth.com_position),
+                            np.asarray(log.truth.com_velocity)], axis=1)
+    ref = reference(log) if ref is None else ref
+    est = np.concatenate([np.asarray(mean)[:, :12], np.asarray(com), np.asarray(vcom)], axis=1)
+    base = np.concatenate([ref.x, ref.com, ref.vcom], axis=1)
+    dt = float(np.median(np.asarray(log.dt))) if len(log.dt) else 0.002
+    out = {}
+    for j, name in enumerate(STATES):
+        e = (est[:, j] - truth[:, j])[ok]
+        r = (base[:, j] - truth[:, j])[ok]
+        row = {"rmse": _rms(e), "peak": float(np.max(np.abs(e))) if e.size else float("nan"),
+               "reference_rmse": _rms(r), "reference": REFERENCES[name],
+               "truth_rms": _rms(truth[ok, j]), "unit": UNITS[name]}
+        if name.startswith("dphi"):
+            row["lag"] = phase_lag(est[ok, j], truth[ok, j], dt)
+            row["reference_lag"] = phase_lag(base[ok, j], truth[ok, j], dt)
+        out[name] = row
+    return out
+
+
+def _rms(a: np.ndarray) -> float:
+    a = np.asarray(a, float)
+    return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
+
+
+def markdown(results: dict[str, dict[str, dict]], states: tuple[str, ...] = STATES) -> str:
+    """A Markdown table of :func:`compare` results: one row per log and state with the
+    estimate's RMSE and peak, the reference's RMSE and kind, their ratio and the truth's
+    RMS; ``results`` maps a log's name to its comparison."""
+    lines = ["| log | state | unit | RMSE | peak | reference | reference RMSE | RMSE / reference "
+             "| true RMS |", "| --- | --- | --- | ---: | ---: | --- | ---: | ---: | ---: |"]
+    for name, res in results.items():
+        for s in states:
+            r = res[s]
+            ratio = r["rmse"] / r["reference_rmse"] if r["reference_rmse"] > 0 else float("nan")
+            lines.append(f"| {name} | {s} | {r['unit']} | {r['rmse']:.3g} | {r['peak']:.3g} | "
+                         f"{r['reference']} | {r['reference_rmse']:.3g} | {ratio:.3g} | "
+                         f"{r['truth_rms']:.3g} |")
+    return "\n".join(lines)
