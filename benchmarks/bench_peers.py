@@ -139,7 +139,7 @@ def biped_case(T: int) -> Case:
     from jaxest import io, pipeline
     from jaxest.biped import estimator as E
 
-    config = E.EstimatorConfig()
+    config = E.EstimatorConfig.thesis()  # the thesis's KON-FULL
     log = io.read_log(os.path.join(os.path.dirname(__file__), "..", "data", "walk.mcap"))
     steps = pipeline.steps_from_log(log, config)
     steps = jax.tree_util.tree_map(lambda a: a[:T], steps)

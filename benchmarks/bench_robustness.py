@@ -53,7 +53,9 @@ class Spec(NamedTuple):
 HOLDOUT: tuple[Spec, ...] = (
     Spec("walk", 901), Spec("curve", 902), Spec("step_in_place", 903),
     Spec("push_x_75", 904), Spec("push_x_100", 905), Spec("push_y_75", 906),
-    Spec("push_y_100", 907),
+    # the simulated robot falls 2-3 s after a lateral push of 90 N or more (its foot-tilt
+    # controller cannot catch it; seen on seeds 505 and 907), so the lateral push is 85 N
+    Spec("push_y_85", 907),
     Spec("board", 908, kind="board"),
     Spec("mass_0.9", 909, kind="parameters"), Spec("mass_1.1", 910, kind="parameters"),
     Spec("inertia_0.75", 911, kind="parameters"), Spec("inertia_2", 912, kind="parameters"),
@@ -78,8 +80,8 @@ def simulate_all(folder: Path, specs, duration: float) -> list[str]:
     """Simulate each spec (batches of 4 under ``vmap``) into ``folder``; cached logs are kept.
     Returns the paths in the order of ``specs``."""
     folder.mkdir(parents=True, exist_ok=True)
-    path = {s: folder / f"{s.label}_{duration:g}s.mcap" for s in specs}
-    todo = [s for s in specs if not path[s].exists()]
+    path = {s.label: folder / f"{s.label}_{duration:g}s.mcap" for s in specs}
+    todo = [s for s in specs if not path[s.label].exists()]
     T = int(round(duration / 0.002))
     groups: dict[tuple, list[Spec]] = {}
     for s in todo:  # one vmap per sensor setting (SensorParams holds a tuple of frequencies)
@@ -103,10 +105,10 @@ def simulate_all(folder: Path, specs, duration: float) -> list[str]:
                 if not bool(np.all(np.asarray(sim.info["converged"]))):
                     print(f"warning: the simulator did not converge on {s.label}",
                           file=sys.stderr)
-                synthetic.write_simulated(path[s], sim, s.name, s.seed)
+                synthetic.write_simulated(path[s.label], sim, s.name, s.seed)
             print(f"simulated {[s.label for s in chunk]} ({time.perf_counter() - t0:.0f} s)",
                   flush=True)
-    return [str(path[s]) for s in specs]
+    return [str(path[s.label]) for s in specs]
 
 
 def estimate(logs: list[io.Log], config: E.EstimatorConfig):

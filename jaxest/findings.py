@@ -37,7 +37,7 @@ class Findings(NamedTuple):
 
 
 def measure(log: io.Log, meas: str) -> Findings:
-    config = E.EstimatorConfig(meas=meas)
+    config = E.EstimatorConfig.thesis(meas=meas)
     steps = pipeline.steps_from_log(log, config)
     params = pipeline.params_from_log(log, "SIM", config)
     noise = pipeline.noise_for("SIM", config)

@@ -42,7 +42,7 @@ def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | 
     log = io.read_log(log_path) if log_path else None
     meas = None
     if log is not None:
-        steps = pipeline.steps_from_log(log, E.EstimatorConfig())
+        steps = pipeline.steps_from_log(log, E.EstimatorConfig.thesis())  # the raw IMU
         meas = (np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi))
     truth = log.truth if log is not None else None
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.002

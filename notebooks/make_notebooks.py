@@ -112,11 +112,14 @@ print("stance switches at t =", np.round(log.t[log.switch] - log.t[0], 2), "s")"
 ("md", """\
 ## 3. Filter
 
-An `EstimatorConfig` fixes the variant (the defaults: KON, z_full, implicit Euler solved by
-Newton's method, because the contact law's friction mode at -3.5e4 1/s makes explicit Euler
-diverge at 2 ms). `pipeline` turns a log into the filter's `Steps`, the estimator's parameters
-(robot from the log's metadata, contact from table F.2) and the preset noise (tables F.5/F.6).
-`estimate_steps` filters a batch of logs with one compiled program."""),
+An `EstimatorConfig` fixes the variant. `EstimatorConfig()` is jaxest's default estimator:
+the thesis's KON model (implicit Euler solved by Newton's method, because the contact law's
+friction mode at -3.5e4 1/s makes explicit Euler diverge at 2 ms) measured by the IMU's own
+inclinations, rates and accelerations, with the ground height under each foot and an external
+force as states; `EstimatorConfig.thesis()` is the thesis's configuration (z_full, tables
+F.5/F.6). `pipeline` turns a log into the filter's `Steps`, the estimator's parameters (robot
+from the log's metadata, contact from table F.2) and the preset noise. `estimate_steps`
+filters a batch of logs with one compiled program."""),
 ("code", """\
 config = E.EstimatorConfig()
 source = pipeline.source_preset(log)                # "SIM": the log says source=sim
@@ -133,23 +136,25 @@ print(f"log-likelihood per observed component: {est.log_likelihood.sum() / est.d
 ("md", """\
 ## 4. Compare with the truth
 
-`pipeline.truth_errors` gives the RMSE over the whole log against `/truth`, for the filter and
-for the IMU alone. The IMU alone means the measured inclinations and rates and, for the height
-and the horizontal velocity, the IMU accelerations integrated from the true initial state
-(dead reckoning, the best the IMU offers without a model)."""),
+`pipeline.truth_errors` gives every state's RMSE over the whole log against `/truth`
+(`jaxest.evaluation`), for the filter and for a trivial reference that needs no filter: the raw
+IMU for the inclinations and their rates, zero for the heights and velocities (T sits at the
+stance foot), the plan's own odometry for the horizontal positions and the COM."""),
 ("code", """\
+from jaxest import evaluation
+
 err = pipeline.truth_errors(est, steps, log)
-units = {"phi": "rad", "dphi": "rad/s", "z": "m", "v": "m/s"}
 rows = []
-for key in err.filter:
-    q = key.rsplit("_", 1)[0]
-    rows.append([key, units[q], err.filter[key], err.imu[key], err.imu[key] / err.filter[key]])
-table(["quantity", "unit", "filter RMSE", "IMU alone RMSE", "IMU / filter"], rows)"""),
+for key in evaluation.STATES:
+    r = err.table[key]
+    rows.append([key, r["unit"], r["rmse"], r["reference"], r["reference_rmse"],
+                 r["rmse"] / r["reference_rmse"]])
+table(["state", "unit", "filter RMSE", "reference", "reference RMSE", "filter / reference"], rows)"""),
 ("md", """\
-The filter keeps the height within a millimetre where dead reckoning drifts by centimetres
-within three seconds, and it cuts the horizontal-velocity error by orders of magnitude. The
-inclination hardly improves on the IMU's own angle, because the thesis's presets trust that
-angle (thesis 4.2); the rate is smoothed.
+The filter halves the inclination error of the IMU's own angle, takes the rate error to a third
+of the gyro's, keeps the height within a millimetre and its rate well below the true rate's
+own size. The horizontal positions follow the plan's odometry, which nothing but the plan
+measures.
 
 The time series show the same, with the measurement in grey and the truth in black:"""),
 ("code", """\
@@ -282,9 +287,10 @@ Each window is 500 filter steps (1 s). The push log's window contains its 75 N p
 t = 4 s. `Steps` is a plain PyTree with time as the leading axis, so a window is a slice; the
 same slice of `/truth` grades it."""),
 ("code", """\
-default = E.EstimatorConfig()
-config = E.EstimatorConfig(theta=ThetaConfig(theta=0.0, solver=default.theta.solver,
-                                             tol=default.theta.tol, max_iter=default.theta.max_iter))
+default = E.EstimatorConfig.thesis()
+config = E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0, solver=default.theta.solver,
+                                                    tol=default.theta.tol,
+                                                    max_iter=default.theta.max_iter))
 WINDOWS = {  # log: start [s]; the last one is held out
     "walk": 1.5, "curve": 1.5, "push_x_75": 3.6, "step_in_place": 1.5,
 }
@@ -406,7 +412,7 @@ for i, n in enumerate(names):
     (nll0, c0, e0), (nll1, c1, e1) = summary(before[i], n), summary(after[i], n)
     role = "held out" if n in HELD_OUT else "train"
     rows.append([f"{n} ({role})", nll0, nll1, c0, c1, e0["dphi_S"], e1["dphi_S"], e0["z_S"],
-                 e1["z_S"], e0["v_S"], e1["v_S"]])
+                 e1["z_S"], e0["dx_S"], e1["dx_S"]])
 table(["window", "NLL preset", "NLL fitted", "e²/P preset", "e²/P fitted", "dphi_S RMSE preset",
        "fitted", "z_S RMSE preset", "fitted", "dx_S RMSE preset", "fitted"], rows)"""),
 ("code", """\
@@ -433,7 +439,7 @@ ho = names.index(HELD_OUT[0])
 (nll0, c0, e0), (nll1, c1, e1) = summary(before[ho], HELD_OUT[0]), summary(after[ho], HELD_OUT[0])
 print(f"held out: NLL {nll0:.3f} -> {nll1:.3f} nats per component; mean e^2/P {c0:.2g} -> {c1:.2g} "
       f"(1 = calibrated); RMSE ratio fitted/preset: "
-      + ", ".join(f"{k} {e1[k] / e0[k]:.2f}" for k in ("phi_S", "dphi_S", "z_S", "v_S")))"""),
+      + ", ".join(f"{k} {e1[k] / e0[k]:.2f}" for k in ("phi_S", "dphi_S", "z_S", "dx_S")))"""),
 ("md", """\
 How to read this: the likelihood rewards a filter whose innovations match the covariance it
 predicts for them; it never sees the state error. So the NLL can fall, on the held-out window as
@@ -497,10 +503,10 @@ from jaxest.core.types import Gaussian
 LOGS = {name: io.read_log(DATA / f"{name}.mcap", require_truth=True)
         for name in ("walk", "step_in_place", "push_x_75")}
 T_LOG = LOGS["walk"].t.shape[0]              # 3000 steps = 6 s; the first second is standing
-FULL = E.EstimatorConfig()                   # KON, z_full: the thesis's final choice
-ACC = E.EstimatorConfig(meas="ACC")
-KMS = E.EstimatorConfig(model="KMS")
-FORCE = E.EstimatorConfig(external_force=True)
+FULL = E.EstimatorConfig.thesis()            # KON, z_full: the thesis's final choice
+ACC = E.EstimatorConfig.thesis(meas="ACC")
+KMS = E.EstimatorConfig.thesis(model="KMS")
+FORCE = E.EstimatorConfig.thesis(external_force=True)
 print({k: f"{v.t.shape[0]} steps" for k, v in LOGS.items()})"""),
 ("md", """\
 A small helper filters one log with the core filter, `jax.jit(jaxest.core.filter)`. This is
@@ -852,7 +858,7 @@ before the board and 1.2 m at the end, sec. 2), so the board cannot be seen in t
 ## 6. The external-force extension (thesis ch. 5)
 
 The thesis proposes an unknown horizontal force at the COM as an extra state. With
-`EstimatorConfig(external_force=True)` the state gains (F_y, F_x) in I, a random walk of 20 N
+`EstimatorConfig.thesis(external_force=True)` the state gains (F_y, F_x) in I, a random walk of 20 N
 per step, and the force enters both planes' dynamics. The truth knows the push, so the force
 estimate, which the filter was never told about, can be graded, and so can what the extra state
 does to the other states during the push."""),

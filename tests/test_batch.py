@@ -203,7 +203,7 @@ def test_outputs_that_collide_or_replace_inputs_are_a_usage_error(logs, tmp_path
 def test_a_non_finite_estimate_is_never_written_silently(logs, tmp_path):
     """A negative process noise (through the Python API, which does not screen it) turns the
     estimate into NaN: the output holds nulls, and every such step carries the flag."""
-    config = E.EstimatorConfig(theta=ThetaConfig(theta=0.0, solver="newton", tol=1e-9,
+    config = E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0, solver="newton", tol=1e-9,
                                                  max_iter=20))
     lgs = [io.read_log(logs["walk"]), io.read_log(logs["curve"])]
     noise = pipeline.noise_for("SIM", config)
@@ -231,7 +231,7 @@ def test_reset_option_also_restarts_a_diverged_filter(logs):
     import jax
     import jax.numpy as jnp
 
-    config = E.EstimatorConfig(reset=True)
+    config = E.EstimatorConfig.thesis(reset=True)
     model = pipeline._model(config)
     assert pipeline._model(config) is model  # cached: one compilation per configuration
     lg = io.read_log(logs["walk"])
@@ -252,7 +252,7 @@ def test_reset_option_also_restarts_a_diverged_filter(logs):
 def test_late_imu_start_and_dropouts(logs):
     """An IMU that starts 3 steps after the plan seeds the prior with its first sample (it
     gave an all-NaN estimate); in a dropout the held sample is used for 0.1 s only."""
-    config = E.EstimatorConfig(theta=ThetaConfig(theta=0.0, solver="newton", tol=1e-9,
+    config = E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0, solver="newton", tol=1e-9,
                                                  max_iter=20))
     walk, curve = io.read_log(logs["walk"]), io.read_log(logs["curve"])
     late = walk.imu_mask.copy()

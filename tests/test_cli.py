@@ -36,7 +36,7 @@ def short_logs(tmp_path_factory):
 
 def test_filter_one_log_writes_estimate_and_reports_truth_errors(short_logs, tmp_path):
     out = tmp_path / "est.mcap"
-    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--theta", "0", "--smooth"])
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--estimator", "thesis", "--theta", "0", "--smooth"])
     assert r.exit_code == 0, r.output
     assert "RMSE vs truth, filter" in r.output
     topics = pipeline.read_topics(out, ["/estimate", "/smoothed", "/filter_health"])
@@ -53,7 +53,7 @@ def test_filter_batch_to_folder_and_refused_log_gives_exit_3(short_logs, tmp_pat
     bad = tmp_path / "broken.mcap"
     bad.write_bytes(b"this is not an MCAP file")
     out = tmp_path / "out"
-    r = runner.invoke(app, ["filter", *map(str, short_logs), str(bad), "-o", str(out), "--theta", "0"])
+    r = runner.invoke(app, ["filter", *map(str, short_logs), str(bad), "-o", str(out), "--estimator", "thesis", "--theta", "0"])
     assert r.exit_code == 3, r.output
     assert "broken.mcap" in r.output and "not an MCAP file" in r.output
     for p in short_logs:  # the good logs of the batch were still filtered
@@ -69,14 +69,25 @@ def test_several_logs_need_a_folder(short_logs, tmp_path):
 
 def test_plot_and_evaluate(short_logs, tmp_path):
     est = tmp_path / "est.mcap"
-    assert runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(est), "--theta", "0"]).exit_code == 0
+    assert runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(est), "--estimator", "thesis", "--theta", "0"]).exit_code == 0
     fig = tmp_path / "fig.png"
     r = runner.invoke(app, ["plot", str(est), "--log", str(short_logs[0]), "-o", str(fig)])
     assert r.exit_code == 0, r.output
     assert fig.stat().st_size > 10_000 and "phase lag" in r.output
-    r = runner.invoke(app, ["evaluate", str(short_logs[0]), "--theta", "0"])
+    js = tmp_path / "eval.json"
+    r = runner.invoke(app, ["evaluate", str(short_logs[0]), "--estimator", "thesis", "--theta",
+                            "0", "--json", str(js)])
     assert r.exit_code == 0, r.output
-    assert "| walk.mcap | filter |" in r.output and "| walk.mcap | IMU alone |" in r.output
+    from jaxest.evaluation import STATES
+
+    for state in STATES:  # every state, beside its reference
+        assert f"| walk.mcap | {state} |" in r.output
+    assert "| raw gyro |" in r.output and "| plan odometry |" in r.output
+    data = json.loads(js.read_text())
+    row = data["logs"]["walk.mcap"]["dz_S"]
+    assert row["reference"] == "zero" and row["reference_rmse"] == pytest.approx(row["truth_rms"])
+    assert set(data["logs"]["walk.mcap"]) == set(STATES)
+    assert data["estimator"]["estimator"] == "thesis"
 
 
 def test_help_explains_every_command():
@@ -96,7 +107,7 @@ def test_compiling_ahead_is_what_the_filter_then_runs(short_logs):
 
     import jax
 
-    config = E.EstimatorConfig(theta=ThetaConfig(theta=0.0))  # explicit Euler: compiles fast
+    config = E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0))  # explicit Euler: fast
     pipeline.compile_estimator(config)
     log = io.read_log(short_logs[0])
     steps = pipeline.steps_from_log(log, config)
@@ -130,18 +141,18 @@ def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, t
     fitted with notches and the external-force states brings both along; a bad spelling is
     refused with exit 2."""
     out = tmp_path / "notched.mcap"
-    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--theta", "0",
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--estimator", "thesis", "--theta", "0",
                             "--imu-notch", "auto"])
     assert r.exit_code == 0, r.output
     line = "angular_velocity 52 Hz; linear_acceleration 52 Hz"
     assert f"IMU notches: {line}" in r.output
     assert _estimate_metadata(out)["imu_notch"] == line
-    config = E.EstimatorConfig(imu_notch=NotchConfig(frequencies=(18.0, 31.0)),
-                               external_force=True)
+    config = E.EstimatorConfig.thesis(imu_notch=NotchConfig(frequencies=(18.0, 31.0)),
+                                      external_force=True)
     noise = E.noise_preset("SIM", config)
     tuned = {"version": 1, "config": estimator_config_dict(config, "SIM"),
              "Q_diag": np.diag(noise.Q).tolist(), "R_diag": np.diag(noise.R).tolist()}
-    assert tuned["config"]["imu_notch"] == "18,31"
+    assert E.config_from_dict(tuned["config"]) == config
     params = tmp_path / "tuned.json"
     params.write_text(json.dumps(tuned))
     out2 = tmp_path / "from_file.mcap"
@@ -164,12 +175,15 @@ def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monk
     monkeypatch.setattr(tuning.cli, "tune_command", lambda logs, out, **kw: seen.update(kw) or 0)
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json")])
     assert r.exit_code == 0, r.output
-    assert seen["imu_notch"] == "auto" and seen["imu_mode"] == "hold"
-    assert seen["external_force"] is False
+    # unset options keep the estimator's own settings (robust: notches, force states, hold)
+    assert seen["estimator"] == "robust"
+    assert seen["imu_notch"] is None and seen["imu_mode"] is None
+    assert seen["external_force"] is None
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
-                            "--imu-notch", "off", "--imu-mode", "mask", "--external-force"])
+                            "--imu-notch", "off", "--imu-mode", "mask", "--external-force",
+                            "--estimator", "thesis"])
     assert r.exit_code == 0 and seen["imu_notch"] == "off" and seen["imu_mode"] == "mask"
-    assert seen["external_force"] is True
+    assert seen["external_force"] is True and seen["estimator"] == "thesis"
     assert seen["model_uncertainty"] == {}
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--model-uncertainty", "theta_S=2", "--model-uncertainty", "m=1.2"])

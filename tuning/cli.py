@@ -27,11 +27,11 @@ from tuning.params import BIPED_MODEL_PATHS, biped_parameterization
 OBJECTIVES = ("nll", "nll_all", "truth", "rate")
 LIKELIHOODS = ("nll", "nll_all")
 
-SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "v_V": 5,
-                                 "phi_S": 6, "z_S": 7, "dphi_S": 9, "v_S": 11}
-"""The states the truth objective scores (index in (x_V, x_S)): inclination, height, rate
-and horizontal velocity per plane (v = dy_V, dx_S). The horizontal positions are left out:
-nothing measures them under z_acc, and they drift under any Q."""
+SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "dz_V": 4, "dy_V": 5,
+                                 "phi_S": 6, "z_S": 7, "dphi_S": 9, "dz_S": 10, "dx_S": 11}
+"""The states the truth objective scores (index in (x_V, x_S)): inclination, height, rate,
+vertical and horizontal velocity per plane. The horizontal positions are left out: nothing
+measures them under z_acc, and they drift under any Q."""
 
 SENSOR_COMPONENTS: dict[str, tuple[int, ...]] = {"FULL": (0, 3, 6, 9), "ACC": tuple(range(8)),
                                                "IMU": tuple(range(8))}

@@ -1,6 +1,7 @@
 """Tuned versus hand-tuned: fit Q on simulated logs, judge it on other logs.
 
-    python -m tuning.study [--out study] [--objectives truth,nll] [--confirm] [--fit-r truth]
+    python -m tuning.study [--out study] [--estimator robust|thesis] [--objectives truth,nll]
+                           [--confirm] [--fit-r truth]
                            [--no-vibration] [--imu-mode mask] [--imu-notch auto] [--meas ACC]
                            [--train-add SCENARIO:SEED] [--model-uncertainty NAME=F,..]
                            [--external-force] [--final] [--reuse] [--quick]
@@ -43,7 +44,7 @@ from typing import Sequence
 import numpy as np
 
 import jaxest  # noqa: F401  (float64)
-from jaxest import io, pipeline, synthetic
+from jaxest import evaluation, io, pipeline, synthetic
 from jaxest.biped import estimator as E
 from tuning import output
 from tuning.cli import estimator_config, parse_uncertainty, tune_command
@@ -79,9 +80,11 @@ pushes, which start at 4.0 s (the 2 s and 4 s logs of the other sets end before 
 
 QUANTITIES: dict[str, tuple[str, str]] = {
     "phi": ("phi_V", "phi_S"), "dphi": ("dphi_V", "dphi_S"),
-    "z": ("z_V", "z_S"), "v": ("v_V", "v_S"),
+    "z": ("z_V", "z_S"), "dz": ("dz_V", "dz_S"), "v": ("dy_V", "dx_S"),
 }
-"""The scored quantities and their per-plane entries in :func:`jaxest.pipeline.truth_errors`."""
+"""The scored quantities and their per-plane entries in :func:`jaxest.pipeline.truth_errors`
+(v: the horizontal velocity). The vertical velocity dz joined the score with jaxest's own
+estimator; the rows of the thesis-era study (README) scored the other four."""
 
 def simulate_set(folder: Path, specs: Sequence[tuple[str, int]], duration: float,
                  vibration: bool = True) -> list[str]:
@@ -102,15 +105,15 @@ def simulate_set(folder: Path, specs: Sequence[tuple[str, int]], duration: float
 
 
 def filter_errors(logs: Sequence[io.Log], config: E.EstimatorConfig,
-                  tuned: dict | None = None) -> dict[str, dict[str, float]]:
-    """RMSE versus truth per log (``{path: {entry: rmse}}``) of the filter with the SIM presets
-    (``tuned=None``) or a tuned file's parameters, all logs filtered as one batch."""
+                  tuned: dict | None = None) -> dict[str, pipeline.Errors]:
+    """Errors versus truth per log (``{path: Errors}``: every state, the estimate's and the
+    trivial reference's, :func:`jaxest.pipeline.truth_errors`) of the filter with the SIM
+    presets (``tuned=None``) or a tuned file's parameters, all logs filtered as one batch."""
     steps = [pipeline.steps_from_log(lg, config) for lg in logs]
     params = [pipeline.params_from_log(lg, "SIM", config, tuned) for lg in logs]
     ests = pipeline.estimate_steps(steps, params, pipeline.noise_for("SIM", config, tuned),
                                    config)
-    return {lg.path: pipeline.truth_errors(e, s, lg).filter
-            for e, s, lg in zip(ests, steps, logs)}
+    return {lg.path: pipeline.truth_errors(e, s, lg) for e, s, lg in zip(ests, steps, logs)}
 
 
 def pooled(errors: dict[str, dict[str, float]]) -> dict[str, float]:
@@ -136,24 +139,33 @@ def score_set(paths: Sequence[str], tuned: dict[str, dict], config: E.EstimatorC
     With a ``tuned_config`` other than ``config``, the row ``presets+`` is the presets' noise
     in the tuned estimators' configuration: what the configuration does without the fit."""
     logs = [io.read_log(p, require_truth=True) for p in paths]  # read once, filtered often
-    results = {"presets": filter_errors(logs, config)}
+    errors = {"presets": filter_errors(logs, config)}
     if tuned_config is not None and tuned_config != config:
-        results["presets+"] = filter_errors(logs, tuned_config)
-    results.update({k: filter_errors(logs, tuned_config or config, t) for k, t in tuned.items()})
+        errors["presets+"] = filter_errors(logs, tuned_config)
+    errors.update({k: filter_errors(logs, tuned_config or config, t) for k, t in tuned.items()})
+    results = {k: {p: e.filter for p, e in v.items()} for k, v in errors.items()}
+    reference = pooled({p: e.reference for p, e in errors["presets"].items()})
     base = pooled(results["presets"])
     table = {k: ratios(pooled(v), base) for k, v in results.items()}
     per_log = {k: {Path(p).stem: ratios(e, results["presets"][p])["score"]
                    for p, e in v.items()} for k, v in results.items() if k != "presets"}
-    print(f"\n{label.capitalize()} set, RMSE / the SIM presets' (phi, dphi, z, v averaged over "
-          "the planes):")
+    print(f"\n{label.capitalize()} set, RMSE / the SIM presets' ({', '.join(QUANTITIES)} "
+          "averaged over the planes):")
     print(f"  {'':<10}" + "".join(f"{q:>9}" for q in (*QUANTITIES, "score")))
     for k, r in table.items():
         print(f"  {k:<10}" + "".join(f"{r[q]:>9.3f}" for q in (*QUANTITIES, "score")))
     print(f"Score per {label} log:")
     for k, scores in per_log.items():
         print(f"  {k:<6} " + "  ".join(f"{n.rsplit('_', 2)[0]} {s:.2f}" for n, s in scores.items()))
+    rmse = {k: pooled(v) for k, v in results.items()}
+    print(f"Every state, RMSE pooled over the {label} logs (the reference: "
+          "jaxest.evaluation.REFERENCES):")
+    print(f"  {'state':<8}{'reference':>11}" + "".join(f"{k:>11}" for k in rmse))
+    for state in evaluation.STATES:
+        print(f"  {state:<8}{reference[state]:>11.3g}"
+              + "".join(f"{rmse[k][state]:>11.3g}" for k in rmse))
     return {"presets_rmse": base, "ratios": table, "per_log_score": per_log,
-            "rmse": {k: pooled(v) for k, v in results.items()}}
+            "rmse": rmse, "reference_rmse": reference}
 
 
 def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Path,
@@ -204,18 +216,23 @@ def main(argv: Sequence[str] | None = None) -> dict:
                          "presets' R")
     ap.add_argument("--no-vibration", action="store_true",
                     help="simulate the IMU without structural vibration (a diagnosis run)")
-    ap.add_argument("--imu-mode", default="hold", choices=("hold", "mask"),
-                    help="IMU use of the tuned estimators (the presets keep the thesis's hold)")
-    ap.add_argument("--meas", default="FULL", choices=("FULL", "ACC"),
-                    help="measurement model of the tuned estimators (the presets keep the "
-                         "thesis's z_full); under z_acc every component is sensor data, so "
-                         "the likelihood scores and fits all of R")
-    ap.add_argument("--external-force", action="store_true",
-                    help="the tuned estimators carry the thesis's external-force states (ch. 5)")
-    ap.add_argument("--imu-notch", default="off",
-                    help="'auto' (or frequencies '18,31,52' Hz): the tuned estimators notch the "
-                         "IMU's resonances (jaxest.core.notch); the presets keep the thesis's "
-                         "raw IMU")
+    ap.add_argument("--estimator", default="robust", choices=tuple(E.ESTIMATORS),
+                    help="the estimator whose presets are the baseline and which is fitted "
+                         "(robust: jaxest's default; thesis: the thesis's configuration)")
+    ap.add_argument("--imu-mode", default=None, choices=("hold", "mask"),
+                    help="IMU use of the tuned estimators (default: the estimator's; the "
+                         "presets keep the estimator's own)")
+    ap.add_argument("--meas", default=None, choices=("FULL", "ACC", "IMU"),
+                    help="measurement model of the tuned estimators (default: the "
+                         "estimator's); under z_acc and IMU every component is sensor data, "
+                         "so the likelihood scores and fits all of R")
+    ap.add_argument("--external-force", default=None, action=argparse.BooleanOptionalAction,
+                    help="the tuned estimators carry the thesis's external-force states (ch. 5)"
+                         " (default: the estimator's)")
+    ap.add_argument("--imu-notch", default=None,
+                    help="off, 'auto' or frequencies '18,31,52' Hz: whether the tuned "
+                         "estimators notch the IMU's resonances (jaxest.core.notch; default: "
+                         "the estimator's)")
     ap.add_argument("--train-add", action="append", default=[], metavar="SCENARIO:SEED",
                     help="another training log (repeatable), e.g. inertia_1.5:112")
     ap.add_argument("--model-uncertainty", default="",
@@ -239,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         train_specs += ((name, int(seed)),)
     if a.quick:
         train_specs, a.train_duration, a.steps = TRAIN[:4], 1.5, 10
-    config = E.EstimatorConfig()
+    config = E.ESTIMATORS[a.estimator]
     t0 = time.perf_counter()
     vib = not a.no_vibration
     train = simulate_set(a.out / "logs", train_specs, a.train_duration, vib)
@@ -248,8 +265,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     print(f"{len(train)} training and {len(test)} test logs ({t_sim:.0f} s)")
 
     # the tuned estimators' configuration, as tune_command spells it
-    est_options = dict(meas=a.meas, imu_mode=a.imu_mode, imu_notch=a.imu_notch,
-                       external_force=a.external_force)
+    est_options = dict(estimator=a.estimator, meas=a.meas, imu_mode=a.imu_mode,
+                       imu_notch=a.imu_notch, external_force=a.external_force)
     uncertainty = parse_uncertainty([u for u in a.model_uncertainty.split(",") if u])
     fits, tuned = {}, {}
     for name in a.objectives.split(","):
@@ -274,6 +291,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     tuned_config = estimator_config(**est_options)
     scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
+               "estimator": a.estimator,
                "fit_r": a.fit_r, "imu_mode": a.imu_mode, "imu_notch": a.imu_notch,
                "meas": a.meas, "model_uncertainty": a.model_uncertainty,
                "external_force": a.external_force,

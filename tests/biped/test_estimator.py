@@ -53,12 +53,12 @@ def run(config, T=2500, source="SIM"):
 
 @pytest.fixture(scope="module")
 def full_run():
-    return run(E.EstimatorConfig(meas="FULL"))
+    return run(E.EstimatorConfig.thesis())
 
 
 @pytest.fixture(scope="module")
 def acc_run():
-    return run(E.EstimatorConfig(meas="ACC"), T=300)
+    return run(E.EstimatorConfig.thesis(meas="ACC"), T=300)
 
 
 def test_stance_switch_is_eq_3_38_3_39():
@@ -92,7 +92,7 @@ def test_standing_estimate_stays_at_the_contact_equilibrium(full_run):
 
 
 def test_z_full_is_the_trapezoidal_integral_from_the_last_estimate():
-    cfg = E.EstimatorConfig(meas="FULL")
+    cfg = E.EstimatorConfig.thesis()
     plan, imu, mask, t, dt = standing_log(10)
     steps = E.prepare_steps(plan, imu, mask, t, dt, cfg)
     params = E.default_params("SIM", cfg)
@@ -115,7 +115,7 @@ def test_z_full_is_the_trapezoidal_integral_from_the_last_estimate():
 
 def test_previous_evaluation_point_approximation_runs_close_to_exact(acc_run):
     exact = acc_run[0]
-    approx, *_ = run(E.EstimatorConfig(meas="ACC", acc_evaluation="previous"), T=300)
+    approx, *_ = run(E.EstimatorConfig.thesis(meas="ACC", acc_evaluation="previous"), T=300)
     d = np.abs(np.asarray(exact.filtered.mean[:300]) - np.asarray(approx.filtered.mean))
     assert d[:, [0, 6]].max() < 1e-3  # inclinations agree to 1 mrad
     assert np.all(np.isfinite(np.asarray(approx.filtered.mean)))
@@ -125,7 +125,7 @@ def test_external_force_state_acts_as_a_force_at_the_com():
     """The augmented force state (F_y, F_x) enters the dynamics as a force at the COM in I
     (40 N along +y_I accelerates the front view's horizontal offset by F/m) and follows a
     random walk."""
-    cfg = E.EstimatorConfig(meas="FULL", external_force=True)
+    cfg = E.EstimatorConfig.thesis(external_force=True)
     assert cfg.n == 14
     model = E.make_model(cfg)
     params = E.default_params("SIM", cfg)
@@ -142,7 +142,7 @@ def test_external_force_state_acts_as_a_force_at_the_com():
 
 
 def test_reset_extension_triggers_on_a_floating_estimate():
-    cfg = E.EstimatorConfig(meas="FULL", reset=True, reset_tolerance=0.05)
+    cfg = E.EstimatorConfig.thesis(reset=True, reset_tolerance=0.05)
     model = E.make_model(cfg)
     params = E.default_params("SIM", cfg)
     plan, imu, mask, t, dt = standing_log(20)

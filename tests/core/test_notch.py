@@ -114,8 +114,8 @@ def test_on_a_vibrating_simulated_log_the_measured_rates_come_closer_to_the_trut
     """walk.mcap was simulated with the structure's 18/31/52 Hz vibration: with the notches,
     the gyro-derived rate measurements (eq. E.3/E.4) are nearer the true rates."""
     log = io.read_log(DATA / "walk.mcap", require_truth=True)
-    raw = pipeline.steps_from_log(log, E.EstimatorConfig(imu_mode="mask"))
-    cfg = E.EstimatorConfig(imu_mode="mask", imu_notch=N.NotchConfig())
+    raw = pipeline.steps_from_log(log, E.EstimatorConfig.thesis(imu_mode="mask"))
+    cfg = E.EstimatorConfig.thesis(imu_mode="mask", imu_notch=N.NotchConfig())
     notched = pipeline.steps_from_log(log, cfg)
     truth = np.stack([log.truth.x_V[:, 3], log.truth.x_S[:, 3]], -1)
     late = np.asarray(log.imu_mask) & (log.t - log.t[0] > 0.5)
@@ -125,4 +125,4 @@ def test_on_a_vibrating_simulated_log_the_measured_rates_come_closer_to_the_trut
     text = pipeline.imu_notches(log, cfg)
     for f in ("18", "31", "52"):
         assert f in text
-    assert pipeline.imu_notches(log, E.EstimatorConfig()) is None
+    assert pipeline.imu_notches(log, E.EstimatorConfig.thesis()) is None

@@ -52,29 +52,32 @@ def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path)
         paths.append(str(p))
     out = tmp_path / "tuned.json"
     text = _io.StringIO()
-    # theta=0: the thesis's explicit Euler (table F.3), which compiles ~3x faster than Newton
-    rc = tune_command(paths, str(out), steps=3, lr=0.05, theta=0.0, warmup=0, progress=False,
-                      stream=text)
+    # the thesis's estimator with its explicit Euler (table F.3), which compiles ~3x faster
+    # than Newton (jaxest's default estimator is fitted in tests/test_cli_as_typed.py)
+    rc = tune_command(paths, str(out), estimator="thesis", steps=3, lr=0.05, theta=0.0,
+                      warmup=0, progress=False, stream=text)
     assert rc == 0, text.getvalue()
     assert "train loss" in text.getvalue() and "ms/step" in text.getvalue()
 
     data = json.loads(out.read_text())
     assert data["version"] == 1
     assert data["config"]["model"] == "KON" and data["config"]["n"] == 12
-    assert data["config"]["imu_notch"] == "off" and data["config"]["imu_mode"] == "hold"
+    assert data["config"]["imu_notch"] is None and data["config"]["imu_mode"] == "hold"
+    assert data["config"]["estimator"] == "thesis"
     fo = data["fitted_on"]
     assert fo["train"] == paths and fo["objective"] == "nll" and fo["steps"] == 3
     assert fo["final_train_loss"] < fo["initial_train_loss"]
     assert fo["likelihood_scores"] == "new IMU samples"  # hold mode: each sample once
     # the pipeline reads it back
     tuned = pipeline.load_params(out)
-    config = E.EstimatorConfig()
+    config = E.config_from_dict(tuned["config"])
+    assert config == E.EstimatorConfig.thesis(theta=config.theta) and config.theta.theta == 0.0
     noise = pipeline.noise_for("SIM", config, tuned)
     assert noise.Q.shape == (12, 12) and noise.R.shape == (12, 12)
     assert not np.allclose(np.diagonal(noise.Q), np.diagonal(E.noise_preset("SIM", config).Q))
     assert output.read_params(out)["R_diag"] == tuned["R_diag"]
     with pytest.raises(ValueError):  # another variant's estimator refuses it
-        pipeline.noise_for("SIM", E.EstimatorConfig(meas="ACC"), tuned)
+        pipeline.noise_for("SIM", E.EstimatorConfig.thesis(meas="ACC"), tuned)
     # bad input gives exit code 2 and no file
     assert tune_command(paths, str(tmp_path / "x.json"), objective="bogus") == 2
     assert tune_command(paths, str(tmp_path / "x.json"), model_params=("no_such",)) == 2
@@ -130,8 +133,8 @@ def test_truth_objective_smoke_fit_on_a_simulated_walk(tmp_path):
     _simulated_log(p, "walk", 0, 0.4)
     out = tmp_path / "tuned.json"
     text = _io.StringIO()
-    rc = tune_command([str(p)], str(out), objective="truth", steps=3, lr=0.05, theta=0.0,
-                      warmup=0, progress=False, stream=text)
+    rc = tune_command([str(p)], str(out), estimator="thesis", objective="truth", steps=3,
+                      lr=0.05, theta=0.0, warmup=0, progress=False, stream=text)
     assert rc == 0, text.getvalue()
     fo = json.loads(out.read_text())["fitted_on"]
     assert fo["objective"] == "truth"

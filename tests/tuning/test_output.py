@@ -15,7 +15,7 @@ from tuning.params import biped_parameterization
 
 
 def test_pipeline_applies_every_fitted_quantity_of_a_file(tmp_path):
-    config = E.EstimatorConfig()
+    config = E.EstimatorConfig.thesis()
     log = SimpleNamespace(robot={})  # metadata-free log: table F.1 values
     base = pipeline.params_from_log(log, "SIM", config)
     param = biped_parameterization(config, E.noise_preset("SIM", config), base,

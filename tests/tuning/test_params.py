@@ -79,7 +79,7 @@ def test_frozen_entries_keep_their_value_and_get_zero_gradient():
 
 
 def test_model_multipliers_and_p0_on_batched_params():
-    config = E.EstimatorConfig()
+    config = E.EstimatorConfig.thesis()
     noise0 = E.noise_preset("SIM", config)
     p0 = E.default_params("SIM", config)
     param = biped_parameterization(config, noise0, p0, share_planes=True, fit_P0=True,
@@ -99,7 +99,7 @@ def test_model_multipliers_and_p0_on_batched_params():
     assert len(d["Q_diag"]) == 12 and len(d["P0_diag"]) == 12
     assert d["model_multipliers"]["c_cont"] == pytest.approx(2.0)
     # the ACC variant has 4 + 4 measurements and the force extension 6 + 6 + 2 states
-    cfg = E.EstimatorConfig(meas="ACC", external_force=True)
+    cfg = E.EstimatorConfig.thesis(meas="ACC", external_force=True)
     pa = biped_parameterization(cfg, E.noise_preset("SIM", cfg))
     na = pa.noise(pa.init())
     assert na.Q.shape == (14, 14) and na.R.shape == (8, 8)

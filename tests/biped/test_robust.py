@@ -1,0 +1,221 @@
+"""jaxest's default estimator (``EstimatorConfig()``, "robust") against independent references:
+the thesis's configuration bit for bit where it is asked for, the 3-D simulator's exact
+stance-switch transform and rigid-body geometry, finite differences of the whole model, and
+the truth of the board log."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxest import io, pipeline
+from jaxest.biped import dynamics as dyn
+from jaxest.biped import estimator as E
+from jaxest.biped import simulate as S
+from jaxest.core import model as core_model
+
+HERE = Path(__file__).resolve().parent
+DATA = HERE.parents[1] / "data"
+
+
+def test_thesis_configuration_reproduces_the_previous_default():
+    """``EstimatorConfig.thesis()`` is what ``EstimatorConfig()`` was before jaxest's own
+    estimator became the default (commit 87658f5): the stored estimate of data/walk.mcap at
+    twelve steps, to rounding. (Measured bit-identical on the development machine.)"""
+    ref = json.loads((HERE / "thesis_walk_reference.json").read_text())
+    cfg = E.EstimatorConfig.thesis()
+    assert E.ESTIMATORS["thesis"] == cfg and cfg.n == 12 and cfg.m == 12
+    log = io.read_log(DATA / "walk.mcap")
+    steps = pipeline.steps_from_log(log, cfg)
+    est = pipeline.estimate_steps([steps], [pipeline.params_from_log(log, "SIM", cfg)],
+                                  pipeline.noise_for("SIM", cfg), cfg)[0]
+    np.testing.assert_allclose(est.mean[ref["steps"]], np.asarray(ref["mean"]), rtol=1e-9,
+                               atol=1e-13)
+
+
+def test_configurations_round_trip_and_old_files_mean_the_thesis():
+    for cfg in (E.EstimatorConfig(), E.EstimatorConfig.thesis(),
+                E.EstimatorConfig(imu_mode="mask", terrain=False)):
+        d = json.loads(json.dumps(E.config_to_dict(cfg)))
+        assert E.config_from_dict(d) == cfg
+    assert E.config_to_dict(E.EstimatorConfig())["estimator"] == "robust"
+    old = {"model": "KON", "meas": "FULL", "external_force": True, "n": 14, "m": 12,
+           "imu_mode": "hold", "imu_notch": "auto", "theta": 0.0, "solver": "newton"}
+    cfg = E.config_from_dict(old)  # a tuned file written before the robust estimator
+    assert cfg.meas == "FULL" and cfg.external_force and not cfg.terrain
+    assert cfg.theta.theta == 0.0 and cfg.imu_notch is not None and cfg.n == 14
+    with pytest.raises(ValueError, match="terrain"):
+        E.EstimatorConfig(model="KMS")
+    assert E.EstimatorConfig(model="KMS", terrain=False, sole_centre=False).n == 14
+
+
+def test_noise_gain_scales_the_process_noise_per_step():
+    """The core's ``noise_gain`` hook: Q_k = diag(g) Q diag(g) for additive noise."""
+    from jaxest.core import ekf
+    from jaxest.core.types import Gaussian, Noise
+
+    A = jnp.array([[1.0, 0.1], [0.0, 1.0]])
+    plain = core_model.StateSpaceModel(lambda p, x, u, t, dt: A @ x, lambda p, x, u, t: x[:1])
+    gained = dataclasses.replace(plain, noise_gain=lambda p, u, t, dt: jnp.stack([1.0, u]))
+    Q = jnp.array([[2.0, 0.5], [0.5, 3.0]])
+    b = Gaussian(jnp.array([1.0, 2.0]), jnp.eye(2))
+    noise = Noise(Q, jnp.eye(1))
+    for g in (0.0, 0.5, 2.0):
+        pred, _, _ = ekf.predict(gained, None, noise, b, jnp.asarray(g), 0.0, 0.1)
+        G = jnp.diag(jnp.array([1.0, g]))
+        np.testing.assert_allclose(pred.cov, A @ A.T + G @ Q @ G, rtol=1e-14)
+    pred, _, _ = ekf.predict(plain, None, noise, b, jnp.asarray(1.0), 0.0, 0.1)
+    np.testing.assert_allclose(pred.cov, A @ A.T + Q, rtol=1e-14)
+
+
+def test_stance_switch_height_matches_the_simulators_exact_transform():
+    """The new origin's height and vertical velocity (``switch_height``) against the 3-D
+    simulator's exact switch: T' moved by a shift in its own xy plane (the plan's), with T
+    tilted and rotating. The height is exact; the rate holds the shift's horizontal part
+    fixed, which leaves a relative error of the order of the tilt (up to 3e-3 at these
+    20 mrad tilts)."""
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        phi = rng.normal(scale=0.02, size=2)  # (phi_V, phi_S)
+        dphi = rng.normal(scale=0.3, size=2)
+        shift_T = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3), 0.0])
+        dpsi = rng.uniform(-0.2, 0.2)
+        # simulator state q = (phi_V, phi_S, x, y, z), dq
+        xs = jnp.concatenate([jnp.asarray(phi), jnp.zeros(3), jnp.asarray(dphi), jnp.zeros(3)])
+        x2, D, dD = S._switch_transform(xs, jnp.asarray(shift_T), jnp.asarray(dpsi))
+        x = jnp.zeros(12).at[0].set(phi[0]).at[3].set(dphi[0]).at[6].set(phi[1])
+        x = x.at[9].set(dphi[1])
+        out = E.stance_switch(x, D[:2], jnp.asarray(dpsi), height=True)
+        for iz, iv in ((1, 4), (7, 10)):
+            np.testing.assert_allclose(out[iz], D[2], rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(out[iv], dD[2], rtol=1e-2, atol=1e-9)
+        plain = E.stance_switch(x, D[:2], jnp.asarray(dpsi))
+        assert plain[1] == 0.0 and plain[4] == 0.0  # the thesis moves neither
+
+
+def test_sole_centre_heights_match_the_rigid_foot_to_first_order():
+    """With ``sole_centre`` a plane's contact points sit where the rigid 3-D sole's edges are:
+    the front view's at the sole's centre along x, tilted by the side view's angle (and the
+    other way round), to first order in the angles (the simulator's rotation, independent of
+    the estimator's planar kinematics)."""
+    robot = E.default_params().biped.robot
+    cfg = E.EstimatorConfig()
+    x = jnp.zeros(12).at[0].set(0.004).at[6].set(-0.006)  # phi_V, phi_S
+    u = dyn.static_input(r_com=[-0.1, 0.0, 0.9], r_E=[0.0, 0.0, 0.0], r_F=[0.3, 0.25, 0.0])
+    bi = E.BipedInput(V=u, S=u, switch_shift=jnp.zeros(2), switch_yaw=jnp.asarray(0.0),
+                      imu=None, x_prev=jnp.zeros(12), x_pred=jnp.zeros(12),
+                      swing=jnp.zeros(2))
+    params = E.default_params("SIM", dataclasses.replace(cfg, terrain=False,
+                                                         external_force=False))
+    uV, uS = E._with_states(dataclasses.replace(cfg, terrain=False, external_force=False),
+                            bi, x, params.biped)
+    from jaxest.biped import kinematics as kin
+
+    gV, _, _ = kin.contact_gaps(x[:6], uV, robot, "V")
+    gS, _, _ = kin.contact_gaps(x[6:], uS, robot, "S")
+    R = np.asarray(S.incl_rotation(jnp.asarray(0.004), jnp.asarray(-0.006), jnp.asarray(0.0)))
+    cx, cy = 0.5 * (robot.l2 - robot.l1), 0.5 * (robot.b1 - robot.b2)
+
+    def height(p):  # a point given in T, in the 3-D rotation
+        return float((R @ np.asarray(p, float))[2])
+
+    # front view: edges at the sole centre along x; side view: heel / toe at the centre in y
+    want_V = [height([0.0 + cx, -robot.b2, 0]), height([0.0 + cx, robot.b1, 0]),
+              height([0.3 + cx, 0.25 - robot.b1, 0]), height([0.3 + cx, 0.25 + robot.b2, 0])]
+    want_S = [height([-robot.l1, cy, 0]), height([robot.l2, cy, 0]),
+              height([0.3 - robot.l1, 0.25 - cy, 0]), height([0.3 + robot.l2, 0.25 - cy, 0])]
+    np.testing.assert_allclose(gV, want_V, atol=2e-6)  # O(phi^2 x 0.4 m) = 1e-5 m * 0.1
+    np.testing.assert_allclose(gS, want_S, atol=2e-6)
+
+
+def test_the_whole_models_jacobians_match_finite_differences():
+    """Autodiff A and Z of the default estimator (implicit Newton step, IMU measurement,
+    terrain and force states, stance-gap rows) against central differences, mid-walk."""
+    log = io.read_log(DATA / "walk.mcap")
+    cfg = E.EstimatorConfig(imu_notch=None)
+    steps = pipeline.steps_from_log(log, cfg)
+    params = pipeline.params_from_log(log, "SIM", cfg)
+    model = E.make_model(cfg)
+    k = 1400  # single support, walking
+    row = jax.tree_util.tree_map(lambda a: a[k], steps)
+    x = jnp.zeros(cfg.n).at[1].set(-1e-3).at[7].set(-1e-3).at[0].set(2e-3).at[3].set(0.01)
+    x = x.at[cfg.ground_index].set(2e-4)
+
+    def f(xx):
+        return model.transition(params, xx, row.u, row.t - row.dt, row.dt)[0]
+
+    def h(xx):
+        return model.observation(params, xx, row.u, row.t)
+
+    for fun in (f, h):
+        J = np.asarray(jax.jacfwd(fun)(x))
+        eps = 1e-7
+        Jfd = np.stack([(np.asarray(fun(x.at[i].add(eps))) - np.asarray(fun(x.at[i].add(-eps))))
+                        / (2 * eps) for i in range(cfg.n)], axis=1)
+        np.testing.assert_allclose(J, Jfd, rtol=2e-4, atol=2e-4 * np.abs(J).max())
+
+
+def test_stance_gaps_count_only_a_hovering_foot():
+    cfg = E.EstimatorConfig()
+    params = E.default_params("SIM", cfg)
+    u = dyn.static_input(r_com=[-0.1, 0.0, 0.9], r_E=[0.0, -0.1, 0.0], r_F=[0.0, 0.1, 0.0])
+    bi = E.BipedInput(V=u, S=u, switch_shift=jnp.zeros(2), switch_yaw=jnp.asarray(0.0),
+                      imu=None, x_prev=jnp.zeros(cfg.n), x_pred=jnp.zeros(cfg.n),
+                      swing=jnp.zeros(2))
+    x = jnp.zeros(cfg.n).at[1].set(-1e-3).at[7].set(-1e-3)  # 1 mm into the ground
+    assert np.all(np.asarray(E.stance_gaps(cfg, params, x, bi)) < 2e-6)
+    lifted = x.at[1].set(0.02).at[7].set(0.02)  # both feet 2 cm in the air
+    # the soft minimum of two equal gaps lies GAP_SCALE ln 2 below them
+    np.testing.assert_allclose(E.stance_gaps(cfg, params, lifted, bi),
+                               0.02 - E.GAP_SCALE * np.log(2.0), rtol=1e-6)
+    # the right foot's ground 3 cm up: its gaps go negative, it counts as in contact
+    on_board = x.at[cfg.ground_index].set(0.03)
+    g = np.asarray(E.stance_gaps(cfg, params, on_board, bi))
+    assert g[0] < 1e-6 and g[2] < 1e-6
+
+
+def test_terrain_states_walk_only_while_their_foot_swings():
+    cfg = E.EstimatorConfig(imu_notch=None)
+    log = io.read_log(DATA / "walk.mcap")
+    steps = pipeline.steps_from_log(log, cfg)
+    params = pipeline.params_from_log(log, "SIM", cfg)
+    model = E.make_model(cfg)
+    swing = np.asarray(steps.u.swing)
+    gi = cfg.ground_index
+    k_stance = int(np.flatnonzero((swing[:, 0] == 0) & (swing[:, 1] == 0))[100])
+    k_swing = int(np.flatnonzero(swing[:, 0] == 1)[10])
+    for k, moves in ((k_stance, False), (k_swing, True)):
+        row = jax.tree_util.tree_map(lambda a: a[k], steps)
+        x = jnp.zeros(cfg.n).at[gi].set(0.04).at[gi + 1].set(0.04)
+        x1 = model.transition(params, x, row.u, row.t - row.dt, row.dt)[0]
+        gain = model.noise_gain(params, row.u, row.t, row.dt)
+        if moves:  # relaxes towards the floor, with the random walk on
+            assert float(x1[gi]) < 0.04 and float(gain[gi]) == 1.0
+        else:
+            assert float(x1[gi]) == 0.04 and float(gain[gi]) == 0.0
+            assert float(gain[gi + 1]) == 0.0
+
+
+def test_default_estimator_on_the_board_log():
+    """The 4 cm board the plan does not know (data/board.mcap): the default estimator keeps
+    the height within millimetres (the thesis's: 41-78 mm on the board), the terrain states
+    find the board, and the vertical velocity beats reporting zero."""
+    log = io.read_log(DATA / "board.mcap")
+    results = {}
+    for name in ("robust", "thesis"):
+        cfg = E.ESTIMATORS[name]
+        steps = pipeline.steps_from_log(log, cfg)
+        est = pipeline.estimate_steps([steps], [pipeline.params_from_log(log, "SIM", cfg)],
+                                      pipeline.noise_for("SIM", cfg), cfg)[0]
+        results[name] = (est, pipeline.truth_errors(est, steps, log).table)
+    est, table = results["robust"]
+    for p in "VS":
+        assert table[f"z_{p}"]["rmse"] < 5e-3 and table[f"z_{p}"]["peak"] < 15e-3
+        assert table[f"dz_{p}"]["rmse"] < 0.6 * table[f"dz_{p}"]["truth_rms"]
+        assert results["thesis"][1][f"z_{p}"]["peak"] > 0.03  # the failure this mends
+    gi = E.EstimatorConfig().ground_index
+    assert est.mean[:, gi:gi + 2].max() == pytest.approx(0.04, abs=5e-3)
