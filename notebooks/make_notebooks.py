@@ -197,8 +197,8 @@ sqrt(P_ii) (its median over the log) against the actual RMSE."""),
 truth = np.concatenate([tv, ts], axis=1)
 names = [f"{q}_{p}" for p in "VS" for q in ("phi", "z", "y" if p == "V" else "x", "dphi", "dz",
                                               "dy" if p == "V" else "dx")]
-std = np.sqrt(np.median(est.P_diag, axis=0))
-rmse = np.sqrt(np.mean((m - truth) ** 2, axis=0))
+std = np.sqrt(np.median(est.P_diag[:, :12], axis=0))  # the 12 plane states (then force, ground)
+rmse = np.sqrt(np.mean((m[:, :12] - truth) ** 2, axis=0))
 table(["state", "filter std sqrt(P_ii)", "actual RMSE", "std / RMSE"],
       [[n, s, r, s / r] for n, s, r in zip(names, std, rmse)])
 
@@ -212,11 +212,12 @@ for a, (plane, sl) in zip(ax, (("V", slice(0, 6)), ("S", slice(6, 12)))):
 fig.tight_layout()
 plt.show()"""),
 ("md", """\
-trace(P) settles within the first steps, as it should under z_full (thesis 4.1), but the
-thesis's hand-tuned presets make the filter far more pessimistic than it is: for most states
-its standard deviation is one to three orders of magnitude above the actual error (the
-horizontal positions, whose preset process noise is 1 m per step, most of all). Fitting Q and
-R to data is the subject of `02_tuning.ipynb`."""),
+Nothing measures the horizontal positions (only the plan moves them), so their variance grows
+slowly without bound, as it should; the other states settle. The standard deviations are
+within a factor of a few of the actual errors for the angles, rates and heights: jaxest's
+presets are the sensors' own noise levels, where the thesis's hand-tuned ones made the filter
+one to three orders of magnitude more pessimistic than it was. Fitting Q and R to data is the
+subject of `02_tuning.ipynb`."""),
 ("md", """\
 ## 5. The thesis's figure types, from an estimate file
 
@@ -300,7 +301,10 @@ for name, start in WINDOWS.items():
     lg = io.read_log(DATA / f"{name}.mcap", require_truth=True)
     k0 = int(np.searchsorted(lg.t - lg.t[0], start))
     cut = lambda tree: jax.tree_util.tree_map(lambda a: a[k0:k0 + N], tree)
-    logs[name] = lg._replace(truth=cut(lg.truth))
+    T = lg.t.shape[0]  # the log's per-step arrays and its truth, cut to the window
+    logs[name] = lg._replace(truth=cut(lg.truth), **{
+        k: v[k0:k0 + N] for k, v in lg._asdict().items()
+        if isinstance(v, np.ndarray) and v.shape[:1] == (T,)})
     windows[name] = cut(pipeline.steps_from_log(lg, config))
     params[name] = pipeline.params_from_log(lg, "SIM", config)
     truth[name] = np.concatenate([logs[name].truth.x_V, logs[name].truth.x_S], axis=1)

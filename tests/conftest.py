@@ -4,14 +4,26 @@ Importing jaxest first enables float64 for every test module. After each module 
 compiled programs are dropped (``jax.clear_caches``): one process compiles several hundred
 XLA programs over the suite, and keeping them all loaded ran the process into segmentation
 faults inside XLA's compiler late in the run.
+
+The suite shares JAX's persistent compilation cache between its processes: the pytest
+workers, the notebook kernels and the command-line processes that ``test_cli_as_typed``
+starts compile many of the same programs (the default estimator's filter above all, ~50 s
+each time). The cache lives in ``.pytest_cache/jax-compilation-cache`` (set
+``JAX_COMPILATION_CACHE_DIR`` to use another); entries are keyed by the program and the
+jax version, so a stale one is never used.
 """
 
 import gc
+import os
+from pathlib import Path
 
-import jax
-import pytest
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(
+    Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compilation-cache"))
 
-import jaxest  # noqa: F401
+import jax  # noqa: E402  (after the cache directory is set: jax reads it at import)
+import pytest  # noqa: E402
+
+import jaxest  # noqa: E402, F401
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -19,3 +31,26 @@ def _release_compiled_programs():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+@pytest.fixture(scope="session")
+def jaxest_cli():
+    """``jaxest_cli(*args, cwd=...)``: run the installed ``jaxest`` entry point in a new
+    process as a shell would (the environment's JAXEST_* settings removed), require exit 0,
+    and return the completed process (``stdout``, ``stderr``)."""
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("jaxest", path=str(Path(sys.executable).parent)) or shutil.which("jaxest")
+    assert exe, "the jaxest entry point is not installed (pip install -e .)"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAXEST_")}
+
+    def run(*args, cwd, timeout=900):
+        r = subprocess.run([exe, *map(str, args)], cwd=cwd, env=env, capture_output=True,
+                           text=True, timeout=timeout)
+        assert r.returncode == 0, (f"jaxest {' '.join(map(str, args))}: exit {r.returncode}\n"
+                                   f"stdout:\n{r.stdout}\nstderr:\n{r.stderr}")
+        return r
+
+    return run

@@ -23,7 +23,7 @@ from jaxest.core import health as H
 from jaxest.core.theta import ThetaConfig
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-FAST = ["--theta", "0", "--chunk", "256", "--batch-size", "2"]
+FAST = ["--estimator", "thesis", "--theta", "0", "--chunk", "256", "--batch-size", "2"]
 runner = CliRunner()
 
 

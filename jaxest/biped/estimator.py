@@ -404,7 +404,7 @@ def _acc_measurement(config: EstimatorConfig):
         dV = fV(x[:6], uV, t, p.biped)
         dS = fS(x[6:12], uS, t, p.biped)
         z = jnp.stack([x[0], x[3], dV[4], dV[5], x[6], x[9], dS[4], dS[5]])
-        return _with_gap_rows(config, p, x, u, z)
+        return _with_gap_rows(config, p, x, uV, uS, z)
 
     return h
 
@@ -422,7 +422,7 @@ def _imu_measurement(config: EstimatorConfig):
         aV = kin.com_acceleration(x[:6], fV(x[:6], uV, t, p.biped)[3:], uV, "V")
         aS = kin.com_acceleration(x[6:12], fS(x[6:12], uS, t, p.biped)[3:], uS, "S")
         z = jnp.stack([x[0], x[3], aV[1], aV[2], x[6], x[9], aS[0], aS[2]])
-        return _with_gap_rows(config, p, x, u, z)
+        return _with_gap_rows(config, p, x, uV, uS, z)
 
     return h
 
@@ -430,7 +430,10 @@ def _imu_measurement(config: EstimatorConfig):
 def _full_measurement_factory(config: EstimatorConfig):
     def h(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
         """h of eq. 3.37: the physical state itself (Z = I on the 12 base states)."""
-        return _with_gap_rows(config, p, x, u, x[:N_BASE])
+        if not config.terrain:
+            return x[:N_BASE]
+        uV, uS = _with_states(config, u, x, p.biped)
+        return _with_gap_rows(config, p, x, uV, uS, x[:N_BASE])
 
     return h
 
@@ -452,6 +455,11 @@ def stance_gaps(config: EstimatorConfig, p: EstimatorParams, x: Array, u: BipedI
     where the contact force, zero above the ground, has no gradient to the ground.
     """
     uV, uS = _with_states(config, u, x, p.biped)
+    return _gaps(p, x, uV, uS)
+
+
+def _gaps(p: EstimatorParams, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput) -> Array:
+    """:func:`stance_gaps` from the plane inputs with the estimated states applied."""
     gV, _, _ = kin.contact_gaps(x[:6], uV, p.biped.robot, "V")
     gS, _, _ = kin.contact_gaps(x[6:12], uS, p.biped.robot, "S")
     tau = GAP_SCALE
@@ -464,12 +472,13 @@ def stance_gaps(config: EstimatorConfig, p: EstimatorParams, x: Array, u: BipedI
     return tau * jax.nn.softplus(g / tau)
 
 
-def _with_gap_rows(config: EstimatorConfig, p: EstimatorParams, x: Array, u: BipedInput,
-                   z: Array) -> Array:
-    """z with the stance-gap rows (:func:`stance_gaps`) appended, with ``terrain``."""
+def _with_gap_rows(config: EstimatorConfig, p: EstimatorParams, x: Array, uV: dyn.PlaneInput,
+                   uS: dyn.PlaneInput, z: Array) -> Array:
+    """z with the stance-gap rows (:func:`stance_gaps`) appended, with ``terrain``; uV, uS
+    the plane inputs with the estimated states applied (:func:`_with_states`)."""
     if not config.terrain:
         return z
-    return jnp.concatenate([z, stance_gaps(config, p, x, u)])
+    return jnp.concatenate([z, _gaps(p, x, uV, uS)])
 
 
 def _full_measurement(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:

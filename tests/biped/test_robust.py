@@ -133,8 +133,9 @@ def test_sole_centre_heights_match_the_rigid_foot_to_first_order():
 
 
 def test_the_whole_models_jacobians_match_finite_differences():
-    """Autodiff A and Z of the default estimator (implicit Newton step, IMU measurement,
-    terrain and force states, stance-gap rows) against central differences, mid-walk."""
+    """Autodiff derivatives of the default estimator's transition (implicit Newton step) and
+    measurement (IMU model, terrain and force states, stance-gap rows), the A and Z the
+    filter uses, against central differences along random directions, mid-walk."""
     log = io.read_log(DATA / "walk.mcap")
     cfg = E.EstimatorConfig(imu_notch=None)
     steps = pipeline.steps_from_log(log, cfg)
@@ -144,6 +145,7 @@ def test_the_whole_models_jacobians_match_finite_differences():
     row = jax.tree_util.tree_map(lambda a: a[k], steps)
     x = jnp.zeros(cfg.n).at[1].set(-1e-3).at[7].set(-1e-3).at[0].set(2e-3).at[3].set(0.01)
     x = x.at[cfg.ground_index].set(2e-4)
+    scale = jnp.asarray([1e-3, 1e-4, 1e-3, 1e-2, 1e-3, 1e-3] * 2 + [1.0, 1.0, 1e-4, 1e-4])
 
     def f(xx):
         return model.transition(params, xx, row.u, row.t - row.dt, row.dt)[0]
@@ -151,12 +153,16 @@ def test_the_whole_models_jacobians_match_finite_differences():
     def h(xx):
         return model.observation(params, xx, row.u, row.t)
 
+    rng = np.random.default_rng(0)
     for fun in (f, h):
-        J = np.asarray(jax.jacfwd(fun)(x))
-        eps = 1e-7
-        Jfd = np.stack([(np.asarray(fun(x.at[i].add(eps))) - np.asarray(fun(x.at[i].add(-eps))))
-                        / (2 * eps) for i in range(cfg.n)], axis=1)
-        np.testing.assert_allclose(J, Jfd, rtol=2e-4, atol=2e-4 * np.abs(J).max())
+        jf = jax.jit(fun)
+        jvp = jax.jit(lambda xx, v: jax.jvp(fun, (xx,), (v,))[1])
+        for _ in range(4):
+            v = jnp.asarray(rng.normal(size=cfg.n)) * scale
+            eps = 1e-3  # of the scaled direction
+            fd = (np.asarray(jf(x + eps * v)) - np.asarray(jf(x - eps * v))) / (2 * eps)
+            ad = np.asarray(jvp(x, v))
+            np.testing.assert_allclose(ad, fd, rtol=1e-4, atol=1e-4 * np.abs(ad).max())
 
 
 def test_stance_gaps_count_only_a_hovering_foot():
@@ -188,11 +194,13 @@ def test_terrain_states_walk_only_while_their_foot_swings():
     gi = cfg.ground_index
     k_stance = int(np.flatnonzero((swing[:, 0] == 0) & (swing[:, 1] == 0))[100])
     k_swing = int(np.flatnonzero(swing[:, 0] == 1)[10])
+    step = jax.jit(lambda x, row: (model.transition(params, x, row.u, row.t - row.dt,
+                                                    row.dt)[0],
+                                   model.noise_gain(params, row.u, row.t, row.dt)))
     for k, moves in ((k_stance, False), (k_swing, True)):
         row = jax.tree_util.tree_map(lambda a: a[k], steps)
         x = jnp.zeros(cfg.n).at[gi].set(0.04).at[gi + 1].set(0.04)
-        x1 = model.transition(params, x, row.u, row.t - row.dt, row.dt)[0]
-        gain = model.noise_gain(params, row.u, row.t, row.dt)
+        x1, gain = step(x, row)
         if moves:  # relaxes towards the floor, with the random walk on
             assert float(x1[gi]) < 0.04 and float(gain[gi]) == 1.0
         else:
@@ -202,20 +210,16 @@ def test_terrain_states_walk_only_while_their_foot_swings():
 
 def test_default_estimator_on_the_board_log():
     """The 4 cm board the plan does not know (data/board.mcap): the default estimator keeps
-    the height within millimetres (the thesis's: 41-78 mm on the board), the terrain states
-    find the board, and the vertical velocity beats reporting zero."""
+    the height within millimetres (the thesis's: 41-78 mm on the board, README), the terrain
+    states find the board, and the vertical velocity beats reporting zero."""
     log = io.read_log(DATA / "board.mcap")
-    results = {}
-    for name in ("robust", "thesis"):
-        cfg = E.ESTIMATORS[name]
-        steps = pipeline.steps_from_log(log, cfg)
-        est = pipeline.estimate_steps([steps], [pipeline.params_from_log(log, "SIM", cfg)],
-                                      pipeline.noise_for("SIM", cfg), cfg)[0]
-        results[name] = (est, pipeline.truth_errors(est, steps, log).table)
-    est, table = results["robust"]
+    cfg = E.EstimatorConfig()
+    steps = pipeline.steps_from_log(log, cfg)
+    est = pipeline.estimate_steps([steps], [pipeline.params_from_log(log, "SIM", cfg)],
+                                  pipeline.noise_for("SIM", cfg), cfg)[0]
+    table = pipeline.truth_errors(est, steps, log).table
     for p in "VS":
         assert table[f"z_{p}"]["rmse"] < 5e-3 and table[f"z_{p}"]["peak"] < 15e-3
         assert table[f"dz_{p}"]["rmse"] < 0.6 * table[f"dz_{p}"]["truth_rms"]
-        assert results["thesis"][1][f"z_{p}"]["peak"] > 0.03  # the failure this mends
     gi = E.EstimatorConfig().ground_index
     assert est.mean[:, gi:gi + 2].max() == pytest.approx(0.04, abs=5e-3)

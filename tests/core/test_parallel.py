@@ -345,9 +345,12 @@ def test_models_with_hooks_are_refused(pendulum, hook):
 
 
 def test_biped_estimator_model_is_refused():
-    """The biped estimator builds z_full from the last estimate (prepare_update): refused
-    before anything is traced, so no data are needed to see it."""
-    from jaxest.biped.estimator import make_model
+    """The thesis's estimator builds z_full from the last estimate (prepare_update): refused
+    before anything is traced, so no data are needed to see it. jaxest's default estimator
+    measures the IMU as it is (no hook), so it passes this check."""
+    from jaxest.biped.estimator import EstimatorConfig, make_model
+    from jaxest.core.parallel import _check_plain
 
     with pytest.raises(ValueError, match="prepare_update"):
-        iterated_parallel_smoother(make_model(), None, None, None, None)
+        iterated_parallel_smoother(make_model(EstimatorConfig.thesis()), None, None, None, None)
+    _check_plain(make_model(EstimatorConfig()))

@@ -1,0 +1,43 @@
+"""Every command of the ``jaxest`` command line once, as a user types it: a new process of the
+installed entry point, default options (only a shorter simulation, and two tuning steps in
+test_cli_as_typed_tune.py, so that the suite stays short), the default progress output,
+nothing patched. A dependency that a command imports but the package does not declare fails
+here, not on a user's machine."""
+
+import json
+
+import pytest
+
+from jaxest import pipeline
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp("typed")
+
+
+def test_help_and_every_command_as_typed(work, jaxest_cli):
+    jaxest_cli("--help", cwd=work)
+    # 6 s: the demo's length, so that the demo reuses this compiled simulator (the cache)
+    r = jaxest_cli("simulate", "-o", "walk.mcap", "--duration", "6", cwd=work)
+    assert "walk: 3000 steps" in r.stdout
+    r = jaxest_cli("filter", "walk.mcap", "-o", "est.mcap", cwd=work)
+    assert "RMSE vs truth" in r.stdout and "1 done" in r.stdout
+    est = pipeline.read_topics(work / "est.mcap", ["/estimate", "/external_force"])
+    assert est["/estimate"]["x_V"].shape == (3000, 6) and "/external_force" in est
+    jaxest_cli("plot", "est.mcap", "--log", "walk.mcap", "-o", "fig.png", cwd=work)
+    assert (work / "fig.png").stat().st_size > 10_000
+    r = jaxest_cli("evaluate", "walk.mcap", "--json", "eval.json", cwd=work)
+    assert "| walk.mcap | dz_S |" in r.stdout and "| walk.mcap | vcom_z |" in r.stdout
+    data = json.loads((work / "eval.json").read_text())
+    assert data["estimator"]["estimator"] == "robust"
+    dz = data["logs"]["walk.mcap"]["dz_S"]
+    assert dz["rmse"] < dz["reference_rmse"]  # better than reporting 0
+
+
+def test_demos_as_typed(work, jaxest_cli):
+    r = jaxest_cli("demo", cwd=work)
+    assert "plot written" in r.stdout and (work / "demo" / "walk.png").exists()
+    assert "| walk | dz_V |" in r.stdout
+    r = jaxest_cli("demo-core", cwd=work)
+    assert "plot written" in r.stdout
