@@ -127,8 +127,6 @@ def contact_margin(config: E.EstimatorConfig, steps, params, est) -> float:
     the model never loses the contact the plan expects. Only for KON."""
     if config.model != "KON":
         return float("nan")
-    feet = np.stack([np.asarray(steps.u.V.r_E)[:, 2] - 0.0, np.asarray(steps.u.V.r_F)[:, 2]], -1)
-    del feet
     swing = np.asarray(steps.u.swing)
     x = jnp.asarray(est.mean)
     gaps = jax.vmap(lambda xx, u: E.stance_gaps(config, params, xx, u))(x, steps.u)
@@ -217,6 +215,13 @@ def _machine() -> str:
 
 def tables(results: dict) -> str:
     """The README's tables: per log the main figures of both estimators, then the targets."""
+    return log_table(results) + "\n\n" + target_table(results)
+
+
+def log_table(results: dict) -> str:
+    """Per log and estimator: the vertical velocity's RMSE over the true RMS, the heights'
+    RMSE and peak, the horizontal velocities' RMSE, the rates' and inclinations' RMSE over the
+    raw IMU's, the rates' lag and the contact margin."""
     lines = ["| log | estimator | dz_V / true | dz_S / true | z_V RMSE [mm] | z_S RMSE [mm] | "
              "z peak [mm] | dy_V [mm/s] | dx_S [mm/s] | dphi / raw gyro (V, S) | lag [ms] | "
              "phi / raw IMU (V, S) | contact margin [mm] |",
@@ -236,8 +241,13 @@ def tables(results: dict) -> str:
                 f"{g('dphi_V'):.2f}, {g('dphi_S'):.2f} | "
                 f"{1e3 * max(c['dphi_V']['lag'], c['dphi_S']['lag']):.0f} | "
                 f"{g('phi_V'):.2f}, {g('phi_S'):.2f} | {1e3 * r['contact_margin']:.1f} |")
-    lines += ["", "| target | default: logs meeting it | thesis: logs meeting it |",
-              "| --- | ---: | ---: |"]
+    return "\n".join(lines)
+
+
+def target_table(results: dict) -> str:
+    """Per target of :data:`TARGETS`: how many logs each estimator meets it on."""
+    lines = ["| target | default: logs meeting it | thesis: logs meeting it |",
+             "| --- | ---: | ---: |"]
     for key, text in TARGETS.items():
         cells = []
         for label in ("default", "thesis"):

@@ -316,7 +316,7 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
             meta["imu_notch"] = notches
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
-            pipeline.write_outputs(target, lg, est, metadata=meta)
+            pipeline.write_outputs(target, lg, est, metadata=meta, config=settings.config)
         except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
             finish(Outcome(str(log), str(target), "failed",
                            f"{target}: cannot write the output ({type(exc).__name__}: {exc})",

@@ -108,7 +108,6 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
 
     from jaxest.biped import estimator as E
     from jaxest.core.notch import parse_notch
-    from jaxest.core.theta import ThetaConfig
 
     fitted = (tuned or {}).get("config")
     if estimator is not None:
@@ -126,7 +125,7 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
     if meas is not None:
         kw["meas"] = meas.value
     if theta is not None:
-        kw["theta"] = ThetaConfig(theta=theta, solver="newton", tol=1e-9, max_iter=20)
+        kw["theta"] = base.theta._replace(theta=theta)
     if imu_mode is not None:
         kw["imu_mode"] = imu_mode.value
     if imu_notch is not None:
@@ -438,7 +437,7 @@ def demo(
     warm.join()
     est = pipeline.estimate_steps([steps], [pipeline.params_from_log(log, "SIM", config)],
                                   pipeline.noise_for("SIM", config), config, smooth=False)[0]
-    pipeline.write_outputs(est_path, log, est)
+    pipeline.write_outputs(est_path, log, est, config=config)
     errs = pipeline.truth_errors(est, steps, log)
     typer.echo(f"filtered with the {estimator.value} estimator -> {est_path}")
     typer.echo(evaluation.markdown({"walk": errs.table}))

@@ -365,13 +365,18 @@ def truth_errors(est: LogEstimate, steps: Steps | None, log: io.Log) -> Errors |
 
 
 def write_outputs(
-    path: str | Path, log: io.Log, est: LogEstimate, metadata: dict | None = None
+    path: str | Path, log: io.Log, est: LogEstimate, metadata: dict | None = None,
+    config: E.EstimatorConfig | None = None,
 ) -> None:
     """Write ``/estimate`` per LOG_FORMAT.md (plus ``/filter_health`` with the per-step
-    health flags and, if smoothed, ``/smoothed``), atomically. Metadata: ``jaxest.estimate``
-    (the source log, plus ``metadata``'s string entries) and ``jaxest.health``
-    (:func:`health_metadata`). A non-finite estimate is written as null and always comes with
-    ``jaxest.health`` status "diverged"."""
+    health flags and, if smoothed, ``/smoothed``), atomically; with the estimator's extension
+    states, ``/external_force`` (``force`` (3,) in I [N]) and ``/terrain`` (``ground`` (2,):
+    the right and left foot's ground height in I [m]). ``config``: the estimator that made
+    ``est`` (where its extension states are); None: the default estimator's layout for 16
+    states, the thesis's force extension for 14. Metadata: ``jaxest.estimate`` (the source
+    log, plus ``metadata``'s string entries) and ``jaxest.health`` (:func:`health_metadata`).
+    A non-finite estimate is written as null and always comes with ``jaxest.health`` status
+    "diverged"."""
     health = {}
     if est.health is not None:
         health = {"health_flags": est.health.astype(np.int64), "nis_window_ratio": est.nis_ratio}
@@ -389,9 +394,19 @@ def write_outputs(
             "x_V": est.smoothed_mean[:, :6], "x_S": est.smoothed_mean[:, 6:12],
             "P_V_diag": est.smoothed_P_diag[:, :6], "P_S_diag": est.smoothed_P_diag[:, 6:12],
         }
-    if est.mean.shape[1] > E.N_BASE:
+    n = est.mean.shape[1]
+    if config is None:
+        config = E.EstimatorConfig() if n == E.EstimatorConfig().n else \
+            E.EstimatorConfig.thesis(external_force=n > E.N_BASE)
+    if config.n != n:
+        raise ValueError(f"the estimate has {n} states, the estimator {config.n}")
+    if config.force_index is not None:
+        i = config.force_index
         extra["/external_force"] = {"force": np.stack(
-            [est.mean[:, 13], est.mean[:, 12], np.zeros(est.mean.shape[0])], axis=1)}
+            [est.mean[:, i + 1], est.mean[:, i], np.zeros(est.mean.shape[0])], axis=1)}
+    if config.ground_index is not None:
+        i = config.ground_index
+        extra["/terrain"] = {"ground": est.mean[:, i:i + 2]}
     io.write_estimate(
         str(path), log.t_ns, est.mean[:, :6], est.mean[:, 6:12], est.P_diag[:, :6],
         est.P_diag[:, 6:12], est.com_position, est.com_velocity, extra_topics=extra,

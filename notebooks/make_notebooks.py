@@ -58,10 +58,11 @@ This notebook walks through the main job of **jaxest** in Python:
    state next to the sensors;
 2. write it as a log (LOG_FORMAT.md, MCAP) and read it back, as one would read a log of the
    real robot;
-3. filter it with the thesis's estimator: the joint two-plane EKF with modelled contact (KON)
-   and the integrated IMU accelerations as measurements (z_full), with the thesis's SIM presets
-   for Q and R;
-4. compare the estimate with the truth, and with what the IMU alone gives;
+3. filter it with jaxest's default estimator: the thesis's joint two-plane EKF with modelled
+   contact (KON), measured by the IMU's own inclinations, rates and accelerations, with the
+   ground under each foot and an external force as states (`EstimatorConfig.thesis()` is the
+   thesis's configuration: the integrated IMU accelerations z_full and its SIM presets);
+4. compare every state with the truth, beside a trivial reference (the raw IMU, zero, the plan);
 5. draw the thesis's figure types.
 
 The state has two planes of six entries each, in the planning frame T:

@@ -1,23 +1,47 @@
 """``jaxest tune`` as a user types it (see test_cli_as_typed.py: two optimiser steps, the rest
-its defaults, the default estimator), then its file used by ``jaxest filter``. A module of its
-own, so that the test workers share the load: the gradient compiles for about 2.5 minutes."""
+its defaults, the default estimator), its file, and ``jaxest filter --params`` with it. A
+module of its own, so that the test workers share the load: the gradient compiles for about
+2.5 minutes."""
 
 import json
 
+import numpy as np
+import pytest
+
 from jaxest import io, pipeline
+from jaxest.biped import estimator as E
+from tuning import output
 
 
 def test_tune_then_filter_with_the_file_as_typed(tmp_path, jaxest_cli):
-    jaxest_cli("simulate", "-o", "walk.mcap", "--duration", "3", cwd=tmp_path)
+    # 6 s, as in test_cli_as_typed.py: the compiled simulator is shared (the cache)
+    jaxest_cli("simulate", "-o", "walk.mcap", "--duration", "6", cwd=tmp_path)
     r = jaxest_cli("tune", "walk.mcap", "-o", "tuned.json", "--steps", "2", cwd=tmp_path)
     assert "wrote tuned.json" in r.stdout and "first step" in r.stdout
-    tuned = json.loads((tmp_path / "tuned.json").read_text())
-    assert tuned["config"]["estimator"] == "robust" and tuned["config"]["n"] == 16
-    fo = tuned["fitted_on"]
-    assert fo["objective"] == "nll" and fo["final_train_loss"] < fo["initial_train_loss"]
+    assert "train loss" in r.stdout and "ms/step" in r.stdout
+    data = json.loads((tmp_path / "tuned.json").read_text())
+    assert data["version"] == 1
+    assert data["config"]["estimator"] == "robust" and data["config"]["n"] == 16
+    fo = data["fitted_on"]
+    assert fo["objective"] == "nll" and fo["steps"] == 2
+    assert fo["final_train_loss"] < fo["initial_train_loss"]
+    assert fo["likelihood_scores"] == "new IMU samples"  # hold mode: each sample once
+    # the pipeline reads it back: the default estimator, its fitted noise
+    tuned = pipeline.load_params(tmp_path / "tuned.json")
+    config = E.config_from_dict(tuned["config"])
+    assert config == E.EstimatorConfig()
+    noise = pipeline.noise_for("SIM", config, tuned)
+    assert noise.Q.shape == (16, 16) and noise.R.shape == (12, 12)
+    assert not np.allclose(np.diagonal(noise.Q), np.diagonal(E.noise_preset("SIM", config).Q))
+    # the stance-gap rows are a constraint: the likelihood leaves their R alone
+    np.testing.assert_allclose(np.diagonal(noise.R)[8:], np.diagonal(
+        E.noise_preset("SIM", config).R)[8:])
+    assert output.read_params(tmp_path / "tuned.json")["R_diag"] == tuned["R_diag"]
+    with pytest.raises(ValueError):  # another estimator refuses it
+        pipeline.noise_for("SIM", E.EstimatorConfig.thesis(), tuned)
     r = jaxest_cli("filter", "walk.mcap", "-o", "est_tuned.mcap", "--params", "tuned.json",
                    cwd=tmp_path)
     assert "1 done" in r.stdout
     log = io.read_log(tmp_path / "walk.mcap")
-    est = pipeline.read_topics(tmp_path / "est_tuned.mcap", ["/estimate"])["/estimate"]
-    assert est["x_S"].shape[0] == log.t.shape[0]
+    est = pipeline.read_topics(tmp_path / "est_tuned.mcap", ["/estimate", "/terrain"])
+    assert est["/estimate"]["x_S"].shape[0] == log.t.shape[0] and "/terrain" in est

@@ -1,19 +1,23 @@
-"""The thesis's biped state estimator, assembled from the core EKF and the biped models.
+"""The biped state estimator, assembled from the core EKF and the biped models: the thesis's
+(``EstimatorConfig.thesis()``) and jaxest's default (``EstimatorConfig()``, "robust").
 
 One joint filter carries both planes: the state is ``x = (x_V, x_S)`` (12,) with
 ``x_V = (phi_V, z_V, y_V, dphi_V, dz_V, dy_V)`` and ``x_S = (phi_S, z_S, x_S, dphi_S, dz_S,
 dx_S)`` (LOG_FORMAT.md conventions), optionally followed by the external-force extension
-``(F_y, F_x)`` (2,) [N]. The two planes' dynamics are independent, as in the thesis; the joint
-state is needed because the stance switch (eq. 3.38/3.39) mixes y_V with x_S, and a joint
-covariance lets that mix be propagated exactly.
+``(F_y, F_x)`` (2,) [N] and the terrain states ``(g_r, g_l)`` (2,) [m]. In the thesis the two
+planes' dynamics are independent; the joint state is needed because the stance switch (eq.
+3.38/3.39) mixes y_V with x_S, and a joint covariance lets that mix be propagated exactly.
 
-Variants (all static, in :class:`EstimatorConfig`):
+Variants (all static, in :class:`EstimatorConfig`; the default estimator's values in
+brackets where they differ from the thesis's):
 
 * ``model``: ``"KON"`` modelled contact (sec. 2.3, the thesis's choice) or ``"KMS"`` measured
   ankle wrenches (sec. 2.2).
 * ``meas``: ``"FULL"`` (eq. 3.34-3.37: angles, rates and IMU accelerations integrated with the
-  trapezoidal rule from the last estimate; Z = I) or ``"ACC"`` (eq. 3.29-3.31: angles, rates and
-  accelerations; Z from autodiff of f).
+  trapezoidal rule from the last estimate; Z = I), ``"ACC"`` (eq. 3.29-3.31: angles, rates and
+  the accelerations of T's origin; Z from autodiff of f) or [``"IMU"``]: the inclinations,
+  rates and the COM accelerations the accelerometer measures, predicted by the model with
+  every term of eq. B.15/B.35; nothing depends on the previous estimate.
 * ``theta``: the theta method of the transition (eq. 2.14-2.19, :mod:`jaxest.core.theta`).
   Default implicit Euler with Newton: the contact law's friction mode has
   lambda = -3.5e4 1/s in stance, so explicit Euler (the thesis's table F.3 choice) multiplies
@@ -30,9 +34,18 @@ Variants (all static, in :class:`EstimatorConfig`):
   the COM, ``(F_y, F_x)`` in I, as a random-walk state.
 * ``reset``: automatic reset of x and P to the prior when the estimated COM height leaves the
   band ``planned height +- reset_tolerance`` (floating, or sinking into the ground).
-* ``imu_notch``: ``None`` (the thesis) or a :class:`~jaxest.core.notch.NotchConfig`: the
+* ``imu_notch``: ``None`` (the thesis) or [a :class:`~jaxest.core.notch.NotchConfig`]: the
   structure's resonances are removed from the gyro and accelerometer samples by causal
   notches before the filter sees them (found per log, or at fixed frequencies).
+* ``switch_height`` [True]: at a stance switch also move the heights by the shift's vertical
+  part and the vertical velocities by the tilt rates times the shift (:func:`stance_switch`).
+* ``terrain`` [True]: the ground height under each foot as a state, a random walk while its
+  foot swings (``swing_height``: the planned foot height of a full swing) that relaxes to the
+  floor in the air (``ground_relax`` [s]), with the stance-gap rows (:func:`stance_gaps`).
+* ``sole_centre`` [True]: each plane's contact points at the sole's centre line, moved by the
+  other plane's tilt (:func:`_sole_centre_heights`).
+* ``pads_per_point`` [2]: the contact law's stiffness and damping are table F.2's times this.
+* ``settled_prior`` [True]: the prior's heights at the contact's static penetration.
 """
 
 from __future__ import annotations

@@ -11,9 +11,7 @@ import pytest
 
 from jaxest import examples as ex
 from jaxest import io as jio
-from jaxest import pipeline
 from jaxest.biped import estimator as E
-from tuning import output
 from tuning.cli import tune_command
 
 T0 = 1_700_000_000_000_000_000
@@ -44,44 +42,18 @@ def standing_log_arrays(T: int, seed: int = 0) -> dict:
     return d
 
 
-def test_tune_command_smoke_fit_reduces_nll_and_writes_a_pipeline_file(tmp_path):
+def test_tune_command_refuses_bad_input_with_exit_2_and_writes_nothing(tmp_path):
+    """Bad input is refused before anything compiles. (A whole ``jaxest tune`` run, its file
+    and ``jaxest filter --params`` with it are in tests/test_cli_as_typed_tune.py.)"""
     paths = []
-    for seed, T in ((0, 200), (1, 170)):  # unequal lengths: padded and masked
+    for seed, T in ((0, 200), (1, 170)):
         p = tmp_path / f"stand{seed}.mcap"
         jio.write_log(p, standing_log_arrays(T, seed), source="sim", scenario="stand")
         paths.append(str(p))
-    out = tmp_path / "tuned.json"
-    text = _io.StringIO()
-    # the thesis's estimator with its explicit Euler (table F.3), which compiles ~3x faster
-    # than Newton (jaxest's default estimator is fitted in tests/test_cli_as_typed.py)
-    rc = tune_command(paths, str(out), estimator="thesis", steps=3, lr=0.05, theta=0.0,
-                      warmup=0, progress=False, stream=text)
-    assert rc == 0, text.getvalue()
-    assert "train loss" in text.getvalue() and "ms/step" in text.getvalue()
-
-    data = json.loads(out.read_text())
-    assert data["version"] == 1
-    assert data["config"]["model"] == "KON" and data["config"]["n"] == 12
-    assert data["config"]["imu_notch"] is None and data["config"]["imu_mode"] == "hold"
-    assert data["config"]["estimator"] == "thesis"
-    fo = data["fitted_on"]
-    assert fo["train"] == paths and fo["objective"] == "nll" and fo["steps"] == 3
-    assert fo["final_train_loss"] < fo["initial_train_loss"]
-    assert fo["likelihood_scores"] == "new IMU samples"  # hold mode: each sample once
-    # the pipeline reads it back
-    tuned = pipeline.load_params(out)
-    config = E.config_from_dict(tuned["config"])
-    assert config == E.EstimatorConfig.thesis(theta=config.theta) and config.theta.theta == 0.0
-    noise = pipeline.noise_for("SIM", config, tuned)
-    assert noise.Q.shape == (12, 12) and noise.R.shape == (12, 12)
-    assert not np.allclose(np.diagonal(noise.Q), np.diagonal(E.noise_preset("SIM", config).Q))
-    assert output.read_params(out)["R_diag"] == tuned["R_diag"]
-    with pytest.raises(ValueError):  # another variant's estimator refuses it
-        pipeline.noise_for("SIM", E.EstimatorConfig.thesis(meas="ACC"), tuned)
-    # bad input gives exit code 2 and no file
     assert tune_command(paths, str(tmp_path / "x.json"), objective="bogus") == 2
     assert tune_command(paths, str(tmp_path / "x.json"), model_params=("no_such",)) == 2
     assert tune_command(paths, str(tmp_path / "x.json"), imu_notch="fast") == 2
+    assert tune_command(paths, str(tmp_path / "x.json"), estimator="nope") == 2
     assert tune_command([str(tmp_path / "missing.mcap")], str(tmp_path / "x.json")) == 2
     assert not (tmp_path / "x.json").exists()
 
