@@ -139,13 +139,13 @@ def test_an_interrupted_batch_leaves_complete_outputs_and_resumes(logs, tmp_path
     real_write = pipeline.write_outputs
     written = []
 
-    def write_then_interrupt(path, log, est, metadata=None):
+    def write_then_interrupt(path, log, est, metadata=None, **kw):
         if written:  # the second output: interrupted in the middle of writing it
             with io.atomic_path(path) as tmp:
                 Path(tmp).write_bytes(b"half a file")
                 raise KeyboardInterrupt
         written.append(path)
-        real_write(path, log, est, metadata)
+        real_write(path, log, est, metadata, **kw)
 
     monkeypatch.setattr(pipeline, "write_outputs", write_then_interrupt)
     r = runner.invoke(app, ["filter", *three, "-o", str(out), *FAST])
@@ -163,10 +163,10 @@ def test_a_failed_write_is_reported_with_exit_4(logs, tmp_path, monkeypatch):
     out = tmp_path / "out"
     real_write = pipeline.write_outputs
 
-    def full_disk(path, log, est, metadata=None):
+    def full_disk(path, log, est, metadata=None, **kw):
         if Path(path).name == "curve.mcap":
             raise OSError(28, "No space left on device")
-        real_write(path, log, est, metadata)
+        real_write(path, log, est, metadata, **kw)
 
     monkeypatch.setattr(pipeline, "write_outputs", full_disk)
     r = runner.invoke(app, ["filter", str(logs["walk"]), str(logs["curve"]), "-o", str(out),
