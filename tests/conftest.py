@@ -26,6 +26,30 @@ import pytest  # noqa: E402
 import jaxest  # noqa: E402, F401
 
 
+SLOW_FIRST = (
+    "tests/test_cli_as_typed_tune.py",
+    "tests/test_notebooks.py",
+    "tests/test_cli_as_typed.py",
+    "tests/biped/test_robust.py",
+    "tests/biped/test_findings.py",
+    "tests/biped/test_simulate.py",
+    "tests/biped/test_estimator.py",
+)
+"""The slowest modules (minutes each, most of it compilation), started first: the workers
+take modules in collection order (``--dist loadscope --no-loadscope-reorder``), so the short
+ones fill the gaps at the end instead of one long module running alone on one worker."""
+
+
+def pytest_collection_modifyitems(config, items):
+    root = Path(__file__).resolve().parents[1]
+
+    def rank(item):
+        rel = Path(str(item.path)).resolve().relative_to(root).as_posix()
+        return SLOW_FIRST.index(rel) if rel in SLOW_FIRST else len(SLOW_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a module and among the rest is kept
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
     yield
