@@ -195,10 +195,13 @@ def run_batch(
     echo: Callable[[str], None] = print,
     warn: Callable[[str], None] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    on_outcome: Callable[[Outcome], None] | None = None,
 ) -> list[Outcome]:
     """Filter ``logs`` into ``out`` (see the module docstring) and return one
     :class:`Outcome` per log, in input order. ``echo`` gets one line per log as it finishes,
-    ``warn`` the reader's warnings, ``progress(what, done, total)`` chunk progress. With
+    ``warn`` the reader's warnings, ``progress(what, done, total)`` chunk progress (``what``
+    says when the filter program is being built: the first batch compiles it, or loads it
+    from the compilation cache), ``on_outcome`` each log's :class:`Outcome`. With
     ``report``, a JSON report of every outcome so far is written (atomically) after every
     batch, so it is current even when the run is interrupted.
 
@@ -215,6 +218,8 @@ def run_batch(
     def finish(o: Outcome, log: Path, more: Sequence[str] = ()) -> None:
         outcomes[log] = o
         echo(_line(o))
+        if on_outcome is not None:
+            on_outcome(o)
         for line in more:
             echo(line)
 
@@ -236,11 +241,15 @@ def run_batch(
         todo.append((log, target, fp))
     pad_to = settings.batch_size if len(todo) > settings.batch_size else None
 
+    built = []  # whether a batch has run: the first one builds the program
+
     def flush(source: str) -> None:
         group = pending.pop(source, [])
         if not group:
             return
-        _filter_group(group, source, settings, pad_to=pad_to, progress=progress, finish=finish)
+        _filter_group(group, source, settings, pad_to=pad_to, progress=progress, finish=finish,
+                      first=not built)
+        built.append(True)
         if report is not None:
             write_report(report, pairs, outcomes, settings, started)
 
@@ -280,10 +289,11 @@ def run_batch(
 
 
 def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int | None,
-                  progress, finish) -> None:
+                  progress, finish, first: bool = False) -> None:
     """Filter one batch of prepared logs of one preset and write each output. ``pad_to``: pad
     a shorter batch with copies of its last log (their results are dropped), so that every
-    batch of a long run reuses one compiled program."""
+    batch of a long run reuses one compiled program; ``first``: the run's first batch,
+    whose first chunk builds that program."""
     noise = pipeline.noise_for(source, settings.config, settings.tuned)
     steps = [g[3] for g in group]
     params = [g[4] for g in group]
@@ -291,8 +301,13 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
     steps_b, params_b = steps + steps[-1:] * pad, params + params[-1:] * pad
 
     def report_progress(d: int, n: int) -> None:
-        if progress is not None:
-            progress(f"filtering {len(group)} log(s), preset {source}", d, n)
+        if progress is None:
+            return
+        what = f"filtering {len(group)} log(s), preset {source}"
+        if first and d == 0:
+            what = (f"compiling the filter ({settings.config.n} states, {len(steps_b)} log(s) "
+                    "at a time) or loading it from the cache")
+        progress(what, d, n)
 
     try:
         ests = pipeline.estimate_steps(

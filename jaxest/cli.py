@@ -47,6 +47,17 @@ class MeasChoice(str, Enum):
     ACC = "ACC"
 
 
+class SolverChoice(str, Enum):
+    newton = "newton"
+    linear = "linear"
+
+
+SOLVER_HELP = ("Solver of the implicit step: newton (iterated to convergence, with a line "
+               "search; both estimators' default) or linear (one Newton iteration, the "
+               "linearly implicit method: compiles and runs about twice as fast; README, "
+               "'Compile time').")
+
+
 class EstimatorChoice(str, Enum):
     robust = "robust"
     thesis = "thesis"
@@ -75,30 +86,31 @@ def _main() -> None:
 
 
 def _enable_compilation_cache() -> None:
-    """Opt-in: with JAXEST_CACHE_DIR set, keep XLA compilations on disk between runs (JAX's
-    persistent cache), so a second `jaxest filter` on logs of the same shape skips most of the
-    compile. Off by default: jax 0.10's cache writer has crashed (SIGSEGV) in a long process
-    that compiled many programs."""
-    import os
+    """Every command keeps its compilations in JAX's persistent cache (:mod:`jaxest.cache`:
+    the user's cache folder, ``JAXEST_CACHE_DIR`` to move it, ``JAXEST_CACHE_DIR=off`` to turn
+    it off), so that a program compiles once per machine, not once per run."""
+    from jaxest.cache import enable_compilation_cache
 
-    folder = os.environ.get("JAXEST_CACHE_DIR", "")
-    if folder:
-        import jax
-
-        jax.config.update("jax_compilation_cache_dir", folder)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    try:
+        enable_compilation_cache()
+    except OSError as exc:  # an unwritable folder costs speed, not the run
+        typer.echo(f"warning: no compilation cache ({exc}); set JAXEST_CACHE_DIR to a "
+                   "writable folder, or to 'off'", err=True)
 
 
 def _progress():
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
 
-    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                    TimeElapsedColumn(), transient=True)
+    return Progress(TextColumn("{task.description}"), BarColumn(),
+                    TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                    TimeRemainingColumn(), transient=True)
 
 
 def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *,
                       model: "ModelChoice | None" = None, meas: "MeasChoice | None" = None,
-                      theta: float | None = None, imu_mode: "ImuModeChoice | None" = None,
+                      theta: float | None = None, solver: "SolverChoice | None" = None,
+                      imu_mode: "ImuModeChoice | None" = None,
                       imu_notch: str | None = None, external_force: bool | None = None,
                       reset: bool | None = None, params_path: Path | None = None):
     """The estimator a command runs: the named ``estimator``, else the tuned file's own
@@ -124,8 +136,10 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
         kw["model"] = model.value
     if meas is not None:
         kw["meas"] = meas.value
-    if theta is not None:
-        kw["theta"] = base.theta._replace(theta=theta)
+    if theta is not None or solver is not None:
+        kw["theta"] = base.theta._replace(
+            theta=base.theta.theta if theta is None else theta,
+            solver=solver.value if solver is not None else base.theta.solver)
     if imu_mode is not None:
         kw["imu_mode"] = imu_mode.value
     if imu_notch is not None:
@@ -176,6 +190,7 @@ def filter_cmd(
     params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON from `jaxest tune`) instead of the presets; also the estimator settings it was fitted with."),
     smooth: bool = typer.Option(False, "--smooth", help="Also run the RTS smoother and write /smoothed."),
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction: 0 explicit Euler (thesis's table F.3), 0.5 trapezoid, 1 implicit Euler with Newton (both estimators' default)."),
+    solver: Optional[SolverChoice] = typer.Option(None, help=SOLVER_HELP),
     imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold: re-use each IMU sample at every step until the next (both estimators), for at most 0.1 s; mask: use each sample once."),
     imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (robust: found per log), or frequencies '18,31,52' [Hz]."),
     external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension; on in robust)."),
@@ -197,7 +212,7 @@ def filter_cmd(
         raise typer.BadParameter("with several logs, --out must be a folder", param_hint="--out")
     tuned = _load_params(params)
     config = _estimator_config(estimator, tuned, model=model, meas=meas, theta=theta,
-                               imu_mode=imu_mode, imu_notch=imu_notch,
+                               solver=solver, imu_mode=imu_mode, imu_notch=imu_notch,
                                external_force=external_force, reset=reset, params_path=params)
     settings = batch.Settings(config=config, preset=preset.value if preset else None,
                               tuned=tuned, smooth=smooth, chunk=chunk, batch_size=batch_size)
@@ -207,7 +222,8 @@ def filter_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--out")
     with _progress() as bar:
-        task = bar.add_task("filtering", total=1)
+        every = bar.add_task("logs", total=len(logs))  # its ETA is the whole batch's
+        task = bar.add_task("reading", total=1)
 
         def progress(what: str, done: int, total: int) -> None:
             bar.update(task, description=what, completed=done, total=total)
@@ -215,7 +231,8 @@ def filter_cmd(
         try:
             outcomes = batch.run_batch(
                 logs, out, settings, overwrite=overwrite, report=report,
-                echo=typer.echo, warn=lambda w: typer.echo(w, err=True), progress=progress)
+                echo=typer.echo, warn=lambda w: typer.echo(w, err=True), progress=progress,
+                on_outcome=lambda _o: bar.advance(every))
         except KeyboardInterrupt:
             typer.echo("interrupted: the outputs written so far are complete; rerun the same "
                        "command to resume", err=True)
@@ -255,6 +272,7 @@ def evaluate(
     meas: Optional[MeasChoice] = typer.Option(None, help="IMU, FULL or ACC."),
     params: Optional[Path] = typer.Option(None, help="Tuned parameters (JSON) instead of the presets."),
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (0 = the thesis's explicit Euler)."),
+    solver: Optional[SolverChoice] = typer.Option(None, help=SOLVER_HELP),
     imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold or mask."),
     imu_notch: Optional[str] = typer.Option(None, help="off, auto or '18,31,52' [Hz]."),
     external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states."),
@@ -275,7 +293,7 @@ def evaluate(
 
     tuned = _load_params(params)
     config = _estimator_config(estimator, tuned, model=model, meas=meas, theta=theta,
-                               imu_mode=imu_mode, imu_notch=imu_notch,
+                               solver=solver, imu_mode=imu_mode, imu_notch=imu_notch,
                                external_force=external_force, params_path=params)
     loaded = []
     for path in logs:
@@ -336,6 +354,7 @@ def tune(
     resume: Optional[Path] = typer.Option(None, help="Resume from a checkpoint."),
     remat_chunk: Optional[int] = typer.Option(None, help="Rematerialise the backward pass in chunks of this many steps (bounded memory for long logs)."),
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (default implicit Euler; 0 = explicit, compiles faster)."),
+    solver: Optional[SolverChoice] = typer.Option(None, help=SOLVER_HELP),
     fit_p0: bool = typer.Option(False, help="Also fit the diagonal of P0."),
     kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
@@ -359,7 +378,7 @@ def tune(
         steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
-        theta=theta, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
+        theta=theta, solver=solver.value if solver else None, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
         fit_r=fit_r, imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
         model_uncertainty=uncertainty, external_force=external_force)
     if code:

@@ -262,7 +262,8 @@ def estimate_steps(
 ) -> list[LogEstimate]:
     """Filter (and optionally smooth) a batch of prepared logs in time chunks.
 
-    ``progress(done_chunks, total_chunks)`` is called after each chunk if given. Every log
+    ``progress(done_chunks, total_chunks)`` is called before the first chunk (with 0) and
+    after each chunk if given. Every log
     gets per-step health flags and a summary (:mod:`jaxest.core.health`, thresholds
     ``health_config``); with ``config.reset`` a diverged filter restarts from the prior.
     Memory: the filter holds one chunk of full covariances per log (chunk x n^2 floats);
@@ -274,6 +275,8 @@ def estimate_steps(
     n_chunks = max(1, -(-max(lengths) // chunk))
     batch, params, belief = _stack_batch(steps_list, params_list, n_chunks * chunk)
     outs, fulls = [], []
+    if progress is not None:  # before the first chunk, which compiles on first use
+        progress(0, n_chunks * (2 if smooth else 1))
     for c in range(n_chunks):
         seg = jax.tree_util.tree_map(lambda a: a[:, c * chunk:(c + 1) * chunk], batch)
         res = _batch_filter(model, params, noise, belief, seg)

@@ -19,35 +19,13 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(
     Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compilation-cache"))
+# a size limit makes jax lock the folder around reads and writes (jaxest.cache.MAX_BYTES)
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))
 
 import jax  # noqa: E402  (after the cache directory is set: jax reads it at import)
 import pytest  # noqa: E402
 
 import jaxest  # noqa: E402, F401
-
-
-SLOW_FIRST = (
-    "tests/test_cli_as_typed_tune.py",
-    "tests/test_notebooks.py",
-    "tests/test_cli_as_typed.py",
-    "tests/biped/test_robust.py",
-    "tests/biped/test_findings.py",
-    "tests/biped/test_simulate.py",
-    "tests/biped/test_estimator.py",
-)
-"""The slowest modules (minutes each, most of it compilation), started first: the workers
-take modules in collection order (``--dist loadscope --no-loadscope-reorder``), so the short
-ones fill the gaps at the end instead of one long module running alone on one worker."""
-
-
-def pytest_collection_modifyitems(config, items):
-    root = Path(__file__).resolve().parents[1]
-
-    def rank(item):
-        rel = Path(str(item.path)).resolve().relative_to(root).as_posix()
-        return SLOW_FIRST.index(rel) if rel in SLOW_FIRST else len(SLOW_FIRST)
-
-    items.sort(key=rank)  # stable: the order within a module and among the rest is kept
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -59,9 +37,10 @@ def _release_compiled_programs():
 
 @pytest.fixture(scope="session")
 def jaxest_cli():
-    """``jaxest_cli(*args, cwd=...)``: run the installed ``jaxest`` entry point in a new
-    process as a shell would (the environment's JAXEST_* settings removed), require exit 0,
-    and return the completed process (``stdout``, ``stderr``)."""
+    """``jaxest_cli(*args, cwd=..., extra_env=None)``: run the installed ``jaxest`` entry
+    point in a new process as a shell would (the environment's JAXEST_* settings removed,
+    ``extra_env`` added), require exit 0, and return the completed process (``stdout``,
+    ``stderr``)."""
     import shutil
     import subprocess
     import sys
@@ -70,9 +49,9 @@ def jaxest_cli():
     assert exe, "the jaxest entry point is not installed (pip install -e .)"
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAXEST_")}
 
-    def run(*args, cwd, timeout=900):
-        r = subprocess.run([exe, *map(str, args)], cwd=cwd, env=env, capture_output=True,
-                           text=True, timeout=timeout)
+    def run(*args, cwd, timeout=900, extra_env=None):
+        r = subprocess.run([exe, *map(str, args)], cwd=cwd, env={**env, **(extra_env or {})},
+                           capture_output=True, text=True, timeout=timeout)
         assert r.returncode == 0, (f"jaxest {' '.join(map(str, args))}: exit {r.returncode}\n"
                                    f"stdout:\n{r.stdout}\nstderr:\n{r.stderr}")
         return r

@@ -191,3 +191,19 @@ def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monk
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--model-uncertainty", "theta_S"])
     assert r.exit_code == 2 and "NAME=FACTOR" in r.output
+
+
+def test_the_solver_option_changes_only_the_solver():
+    from jaxest.biped import estimator as E
+    from jaxest.cli import SolverChoice, _estimator_config
+    from tuning.cli import estimator_config
+
+    for config in (_estimator_config(None, None, solver=SolverChoice.linear),
+                   estimator_config(solver="linear")):
+        assert config.theta.solver == "linear"
+        assert config == E.EstimatorConfig(theta=E.EstimatorConfig().theta._replace(
+            solver="linear"))
+    thesis = _estimator_config(None, {"config": {"estimator": "thesis"}}, theta=0.5,
+                               solver=SolverChoice.linear)
+    assert thesis.theta.theta == 0.5 and thesis.theta.solver == "linear" and thesis.meas == "FULL"
+    assert E.config_from_dict(E.config_to_dict(thesis)) == thesis  # a tuned file keeps it

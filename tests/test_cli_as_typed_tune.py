@@ -1,14 +1,14 @@
 """``jaxest tune`` as a user types it (see test_cli_as_typed.py: two optimiser steps, the rest
-its defaults, the default estimator), its file, and ``jaxest filter --params`` with it. A
-module of its own, so that the test workers share the load: the gradient compiles for about
-2.5 minutes."""
+its defaults, the default estimator), and its file as the pipeline reads it for ``jaxest
+filter --params`` (the command itself reads a tuned file in test_cli.py). A module of its
+own, so that the test workers share the load: the gradient compiles for about 3 minutes."""
 
 import json
 
 import numpy as np
 import pytest
 
-from jaxest import io, pipeline
+from jaxest import pipeline
 from jaxest.biped import estimator as E
 from tuning import output
 
@@ -39,9 +39,3 @@ def test_tune_then_filter_with_the_file_as_typed(tmp_path, jaxest_cli):
     assert output.read_params(tmp_path / "tuned.json")["R_diag"] == tuned["R_diag"]
     with pytest.raises(ValueError):  # another estimator refuses it
         pipeline.noise_for("SIM", E.EstimatorConfig.thesis(), tuned)
-    r = jaxest_cli("filter", "walk.mcap", "-o", "est_tuned.mcap", "--params", "tuned.json",
-                   cwd=tmp_path)
-    assert "1 done" in r.stdout
-    log = io.read_log(tmp_path / "walk.mcap")
-    est = pipeline.read_topics(tmp_path / "est_tuned.mcap", ["/estimate", "/terrain"])
-    assert est["/estimate"]["x_S"].shape[0] == log.t.shape[0] and "/terrain" in est

@@ -145,11 +145,12 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
 def estimator_config(model: str | None = None, meas: str | None = None, *,
                      estimator: str = "robust", theta: float | None = None,
                      external_force: bool | None = None, imu_mode: str | None = None,
-                     imu_notch: str | None = None) -> E.EstimatorConfig:
+                     imu_notch: str | None = None, solver: str | None = None
+                     ) -> E.EstimatorConfig:
     """The estimator a fit is for: the named ``estimator`` (:data:`jaxest.biped.estimator.
     ESTIMATORS`) with every setting given (None keeps its own), in the command line's
-    spellings (``theta`` the theta-method parameter; ``imu_notch`` as
-    :func:`jaxest.core.notch.parse_notch`).
+    spellings (``theta`` the theta-method parameter, ``solver`` its solver, "newton" or
+    "linear"; ``imu_notch`` as :func:`jaxest.core.notch.parse_notch`).
 
     Raises:
         ValueError: an unknown estimator, or an ``imu_notch`` that is not off, auto or
@@ -159,8 +160,10 @@ def estimator_config(model: str | None = None, meas: str | None = None, *,
         raise ValueError(f"unknown estimator {estimator!r}; use one of {', '.join(E.ESTIMATORS)}")
     base = E.ESTIMATORS[estimator]
     kw = {}
-    if theta is not None:
-        kw["theta"] = base.theta._replace(theta=float(theta))
+    if theta is not None or solver is not None:
+        kw["theta"] = base.theta._replace(
+            theta=base.theta.theta if theta is None else float(theta),
+            solver=solver or base.theta.solver)
     if model is not None:
         kw["model"] = model.upper()
     if meas is not None:
@@ -197,6 +200,7 @@ def tune_command(
     fit_p0: bool = False,
     model_params: Sequence[str] = (),
     theta: float | None = None,
+    solver: str | None = None,
     warmup: int = 10,
     fit_r: bool = True,
     imu_mode: str | None = None,
@@ -219,7 +223,8 @@ def tune_command(
     (default from the log). kind: "diag" or "cholesky"; share_planes: one block for V and S;
     fit_p0: also fit diag(P0); model_params: e.g. ("c_cont", "d_cont") multipliers. theta:
     theta-method parameter of the transition (None: the estimator's implicit Euler; 0: the
-    thesis's explicit Euler, much faster to compile). fit_r: False keeps R at the presets
+    thesis's explicit Euler, much faster to compile); solver: its solver ("newton", or
+    "linear": one Newton iteration, :mod:`jaxest.core.theta`). fit_r: False keeps R at the presets
     (Q, P0 and model parameters are fitted). imu_mode: the estimator's use of the IMU samples
     ("hold": the thesis's re-use at every step, where the likelihood scores each sample at
     the step it arrived; "mask": the filter uses each sample once). imu_notch: ``None`` or
@@ -242,7 +247,7 @@ def tune_command(
     try:
         config = estimator_config(model, meas, estimator=estimator, theta=theta,
                                   external_force=external_force, imu_mode=imu_mode,
-                                  imu_notch=imu_notch)
+                                  imu_notch=imu_notch, solver=solver)
         need_truth = objective == "truth"
         # hold mode re-uses each IMU sample at every step until the next: the likelihood
         # scores each sample once, at the step it arrived

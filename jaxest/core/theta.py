@@ -12,6 +12,18 @@ autodiff Jacobian (converges on stiff problems, one iteration for linear ones). 
 ``||x^{m+1} - x^m||_2 <= tol`` or after ``max_iter`` iterations and report what happened in a
 :class:`ThetaInfo` (status values instead of exceptions, usable inside ``jit``).
 
+``solver="linear"`` is the linearly implicit theta method (for theta = 1 the linearly
+implicit, or Rosenbrock, Euler method): exactly one Newton iteration from x_k,
+
+    x_{k+1} = x_k + (I - theta dt J(x_k))^{-1} dt f_t(x_k),   J = df/dx,
+
+as stable as the implicit step on stiff linear(ised) dynamics and equal to it on linear
+ones, with no loop and no line search in the program (a smaller program that compiles
+faster). Its ``"implicit"`` linearisation is the Newton solver's, taken at the point it
+returns (exact where that point solves eq. 2.16; :attr:`ThetaInfo.residual` says how far it
+is from that), ``"unrolled"`` the exact derivative of the one iteration. ``converged`` is
+True for every finite step (there is no iteration to converge).
+
 Linearisation. The thesis had to linearise explicit Euler even when it predicted with the
 implicit step (eq. 3.20/3.21). Here the derivative of the step that is actually taken is
 available, for any argument (state, inputs, params, t, dt):
@@ -35,7 +47,7 @@ import jax.numpy as jnp
 
 from jaxest.core.types import Array, PyTree
 
-Solver = Literal["fixed_point", "newton"]
+Solver = Literal["fixed_point", "newton", "linear"]
 LinearizationMode = Literal["implicit", "unrolled", "explicit"]
 
 
@@ -60,7 +72,8 @@ class ThetaInfo(NamedTuple):
     """What one implicit step did (all scalars, stacked over time by the filter).
 
     iterations: () int32, iterations performed (0 for explicit Euler).
-    converged:  () bool, last update norm <= tol (True for explicit Euler).
+    converged:  () bool, last update norm <= tol (True for explicit Euler, and for every
+                finite step of the linearly implicit solver).
     step_norm:  () float, length of the last (full, undamped) update.
     residual:   () float, ||G(x_{k+1})||_2, the defect of eq. 2.16 at the returned point.
     """
@@ -101,7 +114,7 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
             y_new = x + dt * _blend(theta, f_t(params, y, u, t + dt), lambda: f0)
             return y_new, jnp.linalg.norm(y_new - y)
 
-    elif cfg.solver == "newton":
+    elif cfg.solver in ("newton", "linear"):
         alphas = 0.5 ** jnp.arange(cfg.line_search + 1, dtype=x.dtype)
 
         def G(y_):
@@ -111,7 +124,7 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
         def advance(y):
             g, J = G(y), jax.jacfwd(G)(y)
             delta = -jnp.linalg.solve(J, g)
-            if cfg.line_search == 0:
+            if cfg.line_search == 0 or cfg.solver == "linear":
                 return y + delta, jnp.linalg.norm(delta)
             # Backtracking only when the full step does not lower ||G||: then the first of
             # 1/2, 1/4, ... that does (else the last). One extra residual in the common case.
@@ -127,7 +140,8 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
             return y + alpha * delta, jnp.linalg.norm(delta)
 
     else:
-        raise ValueError(f"unknown theta solver {cfg.solver!r}: use 'fixed_point' or 'newton'")
+        raise ValueError(f"unknown theta solver {cfg.solver!r}: use 'fixed_point', 'newton' "
+                         "or 'linear'")
     return advance
 
 
@@ -135,6 +149,9 @@ def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
     """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, iterations, norm)."""
     f0 = _old_rhs(f_t, cfg, params, x, u, t)
     advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
+    if cfg.solver == "linear":  # one iteration, no loop
+        y, norm = advance(x)
+        return y, jnp.asarray(1, jnp.int32), norm
 
     def cond(state):
         _, it, norm = state
@@ -166,7 +183,8 @@ def _solve_unrolled(f_t, cfg: ThetaConfig, params, x, u, t, dt):
         ), None
 
     init = (x, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, x.dtype))
-    (y, it, norm), _ = jax.lax.scan(body, init, None, length=cfg.max_iter)
+    length = 1 if cfg.solver == "linear" else cfg.max_iter
+    (y, it, norm), _ = jax.lax.scan(body, init, None, length=length)
     return y, it, norm
 
 
@@ -265,7 +283,8 @@ def theta_step(
     residual = jnp.linalg.norm(
         jax.lax.stop_gradient(_residual(f_t, config.theta, y, params, x, u, t, dt))
     )
-    info = ThetaInfo(it, norm <= config.tol, jax.lax.stop_gradient(norm), residual)
+    converged = jnp.all(jnp.isfinite(y)) if config.solver == "linear" else norm <= config.tol
+    info = ThetaInfo(it, converged, jax.lax.stop_gradient(norm), residual)
     return y, info
 
 

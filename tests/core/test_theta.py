@@ -107,3 +107,44 @@ def test_vmap_over_steps_with_different_iteration_counts():
         y1, _ = theta_step(pendulum_rhs, jnp.asarray(9.81), x, 0.0, 0.0, 0.05, cfg)
         np.testing.assert_allclose(y, y1, rtol=1e-12)
     assert bool(jnp.all(infos.converged))
+
+
+@pytest.mark.parametrize("theta,amp", [(0.5, (1 + DT * LAM / 2) / (1 - DT * LAM / 2)),
+                                       (1.0, 1 / (1 - DT * LAM))])
+def test_linearly_implicit_step_equals_the_implicit_step_on_linear_stiff_dynamics(theta, amp):
+    x, infos = run(ThetaConfig(theta=theta, solver="linear"), steps=20)
+    np.testing.assert_allclose(x, amp**20, rtol=1e-9)  # as stable as the implicit step
+    assert all(int(i.iterations) == 1 and float(i.residual) < 1e-12 for i in infos)
+
+
+@pytest.mark.parametrize("theta", [0.5, 1.0])
+def test_linearly_implicit_step_and_its_derivatives(theta):
+    """One Newton iteration from x_k; 'unrolled' is the exact derivative of that step,
+    'implicit' the implicit function theorem's at the point it returns (Newton's rule)."""
+    dt = 0.05
+    cfg = ThetaConfig(theta=theta, solver="linear")
+    p, x, u = jnp.asarray(9.81), jnp.array([0.7, -0.4]), jnp.asarray(0.3)
+    J = lambda y: np.asarray(jax.jacfwd(pendulum_rhs, argnums=1)(p, y, u, 0.0))  # noqa: E731
+    f = lambda y: np.asarray(pendulum_rhs(p, y, u, 0.0))  # noqa: E731
+    y, info = theta_step(pendulum_rhs, p, x, u, 0.0, dt, cfg)
+    np.testing.assert_allclose(y, x + np.linalg.solve(np.eye(2) - theta * dt * J(x), dt * f(x)),
+                               rtol=1e-14)
+    assert int(info.iterations) == 1 and bool(info.converged) and float(info.residual) > 1e-6
+    newton, _ = theta_step(pendulum_rhs, p, x, u, 0.0, dt, ThetaConfig(theta=theta, tol=1e-14))
+    assert 1e-6 < float(jnp.max(jnp.abs(y - newton))) < 1e-3  # a first-order method, O(dt^2)
+
+    def step(p, x, u, lin):
+        return theta_step(pendulum_rhs, p, x, u, 0.0, dt, cfg._replace(linearization=lin))[0]
+
+    eps = 1e-6
+    fd_x = np.stack([(step(p, x + eps * e, u, "unrolled") - step(p, x - eps * e, u, "unrolled"))
+                     / (2 * eps) for e in jnp.eye(2)], axis=1)
+    jx = jax.jacfwd(step, argnums=1)(p, x, u, "unrolled")
+    np.testing.assert_allclose(jx, fd_x, rtol=1e-7, atol=1e-9)
+    jx = jax.jacfwd(step, argnums=1)(p, x, u, "implicit")
+    ift = np.linalg.solve(np.eye(2) - theta * dt * J(np.asarray(y)),
+                          np.eye(2) + (1 - theta) * dt * J(x))
+    np.testing.assert_allclose(jx, ift, rtol=1e-12)
+    np.testing.assert_allclose(jx, fd_x, rtol=5e-2, atol=1e-3)  # close to the step's own
+    gx = jax.grad(lambda x_: step(p, x_, u, "implicit")[0])(x)  # reverse mode agrees
+    np.testing.assert_allclose(gx, jx[0], rtol=1e-12)
