@@ -1,8 +1,8 @@
 """Every command of the ``jaxest`` command line once, as a user types it: a new process of the
-installed entry point, default options (only a shorter simulation, and two tuning steps in
-test_cli_as_typed_tune.py, so that the suite stays short), the default progress output,
-nothing patched. A dependency that a command imports but the package does not declare fails
-here, not on a user's machine."""
+installed entry point, default options (only a shorter simulation here; two tuning steps of
+the thesis's estimator in test_cli_as_typed_tune.py and ``demo-core`` in test_cache.py, so
+that the suite stays short), the default progress output, nothing patched. A dependency that
+a command imports but the package does not declare fails here, not on a user's machine."""
 
 import json
 
@@ -39,5 +39,4 @@ def test_demos_as_typed(work, jaxest_cli):
     r = jaxest_cli("demo", cwd=work)
     assert "plot written" in r.stdout and (work / "demo" / "walk.png").exists()
     assert "| walk | dz_V |" in r.stdout
-    r = jaxest_cli("demo-core", cwd=work)
-    assert "plot written" in r.stdout
+    # demo-core as typed: tests/test_cache.py

@@ -18,6 +18,7 @@ import pytest
 from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
 from jupyter_client.manager import AsyncKernelManager
 from nbclient import NotebookClient
+from nbclient.util import run_sync
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDER = ROOT / "notebooks"
@@ -65,7 +66,10 @@ def test_notebook_executes_without_errors(name, tmp_path, monkeypatch):
     client = NotebookClient(nb, km=km, timeout=CELL_TIMEOUT, allow_errors=False,
                             resources={"metadata": {"path": str(FOLDER)}})
     t0 = time.perf_counter()
-    client.execute()  # raises CellExecutionError, naming the cell, on the first failure
+    try:
+        client.execute()  # raises CellExecutionError, naming the cell, on the first failure
+    finally:  # a kernel manager passed in is not shut down by the client (2 GB each)
+        run_sync(km.shutdown_kernel)(now=True)
     seconds = time.perf_counter() - t0
     print(f"{name}: executed in {seconds:.1f} s")
 
