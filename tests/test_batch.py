@@ -291,3 +291,17 @@ def test_a_reader_bug_fails_one_log_and_a_repeated_log_runs_once(logs, tmp_path,
     assert "curve.mcap: FAILED: " in r.output and "(RuntimeError: a bug)" in r.output
     assert "summary: 3 logs in" in r.output and "1 done, 1 diverged" in r.output  # walk once
     assert sorted(p.name for p in out.iterdir()) == ["walk.mcap", "wild.mcap"]
+
+
+def test_progress_says_when_it_compiles_and_counts_every_log(logs, tmp_path):
+    settings = batch.Settings(config=E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0)),
+                              chunk=256, batch_size=2)
+    seen, outcomes = [], []
+    batch.run_batch([logs["walk"], logs["curve"], logs["saturated"]], tmp_path / "out",
+                    settings, echo=lambda _l: None,
+                    progress=lambda what, d, n: seen.append((what, d, n)),
+                    on_outcome=outcomes.append)
+    assert seen[0][0].startswith("compiling the filter") and seen[0][1] == 0
+    assert [w for w, d, _n in seen if d == 0][1].startswith("filtering 1 log(s)")  # 2nd batch
+    assert all(not w.startswith("compiling") for w, d, _n in seen if d > 0)
+    assert [Path(o.log).name for o in outcomes] == ["walk.mcap", "curve.mcap", "saturated.mcap"]
