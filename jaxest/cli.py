@@ -54,8 +54,9 @@ class SolverChoice(str, Enum):
 
 SOLVER_HELP = ("Solver of the implicit step: newton (iterated to convergence, with a line "
                "search; both estimators' default) or linear (one Newton iteration, the "
-               "linearly implicit method: compiles and runs about twice as fast; README, "
-               "'Compile time').")
+               "linearly implicit method: compiles and runs 1.5-1.8x faster, the same "
+               "estimates on flat ground, worse horizontal velocity on uneven ground; README, "
+               "'Compile time and the linearly implicit solver').")
 
 
 class EstimatorChoice(str, Enum):
@@ -378,7 +379,8 @@ def tune(
         steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
-        theta=theta, solver=solver.value if solver else None, fit_p0=fit_p0, kind=kind, model_params=tuple(model_param or ()),
+        theta=theta, solver=solver.value if solver else None, fit_p0=fit_p0, kind=kind,
+        model_params=tuple(model_param or ()),
         fit_r=fit_r, imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
         model_uncertainty=uncertainty, external_force=external_force)
     if code:
