@@ -121,6 +121,7 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
 
     from jaxest.biped import estimator as E
     from jaxest.core.notch import parse_notch
+    from jaxest.core.theta import with_settings
 
     fitted = (tuned or {}).get("config")
     if estimator is not None:
@@ -138,9 +139,7 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
     if meas is not None:
         kw["meas"] = meas.value
     if theta is not None or solver is not None:
-        kw["theta"] = base.theta._replace(
-            theta=base.theta.theta if theta is None else theta,
-            solver=solver.value if solver is not None else base.theta.solver)
+        kw["theta"] = with_settings(base.theta, theta, solver.value if solver else None)
     if imu_mode is not None:
         kw["imu_mode"] = imu_mode.value
     if imu_notch is not None:

@@ -17,6 +17,7 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
+from jaxest.core.theta import with_settings
 from jaxest.core.notch import parse_notch
 from jaxest.core.paths import get_path, set_path
 from tuning import objectives as O
@@ -161,9 +162,7 @@ def estimator_config(model: str | None = None, meas: str | None = None, *,
     base = E.ESTIMATORS[estimator]
     kw = {}
     if theta is not None or solver is not None:
-        kw["theta"] = base.theta._replace(
-            theta=base.theta.theta if theta is None else float(theta),
-            solver=solver or base.theta.solver)
+        kw["theta"] = with_settings(base.theta, theta, solver)
     if model is not None:
         kw["model"] = model.upper()
     if meas is not None:

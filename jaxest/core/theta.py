@@ -68,6 +68,14 @@ class ThetaConfig(NamedTuple):
     line_search: int = 4
 
 
+def with_settings(cfg: ThetaConfig, theta: float | None = None,
+                  solver: Solver | None = None) -> ThetaConfig:
+    """``cfg`` with the theta parameter and/or the solver replaced where given (None keeps
+    ``cfg``'s): the command line's ``--theta`` and ``--solver``."""
+    return cfg._replace(theta=cfg.theta if theta is None else float(theta),
+                        solver=cfg.solver if solver is None else solver)
+
+
 class ThetaInfo(NamedTuple):
     """What one implicit step did (all scalars, stacked over time by the filter).
 
