@@ -112,15 +112,19 @@ def _residual(f_t, theta, y, params, x, u, t, dt):
 
 
 def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
-    """``advance(y_m) -> (y_{m+1}, norm)`` for the configured solver; ``norm`` is the length of
-    the full (undamped) update, the quantity compared with ``tol``."""
+    """``advance(y_m, g_m) -> (y_{m+1}, norm, g_{m+1})`` for the configured solver, with
+    ``g = G(y)`` the residual of eq. 2.16 carried from one iteration to the next (each
+    Newton iteration evaluates the model once for its Jacobian and once at the new point,
+    which the next iteration, the line search and the reported residual all reuse); ``norm``
+    is the length of the full (undamped) update, the quantity compared with ``tol``. The
+    fixed-point iteration carries ``g = None`` (it never needs it)."""
     theta = cfg.theta
 
     if cfg.solver == "fixed_point":
 
-        def advance(y):  # eq. 2.18
+        def advance(y, g):  # eq. 2.18
             y_new = x + dt * _blend(theta, f_t(params, y, u, t + dt), lambda: f0)
-            return y_new, jnp.linalg.norm(y_new - y)
+            return y_new, jnp.linalg.norm(y_new - y), None
 
     elif cfg.solver in ("newton", "linear"):
         alphas = 0.5 ** jnp.arange(cfg.line_search + 1, dtype=x.dtype)
@@ -129,23 +133,26 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
             rhs = _blend(theta, f_t(params, y_, u, t + dt), lambda: f0)
             return y_ - x - dt * rhs
 
-        def advance(y):
-            g, J = G(y), jax.jacfwd(G)(y)
-            delta = -jnp.linalg.solve(J, g)
+        def advance(y, g):
+            delta = -jnp.linalg.solve(jax.jacfwd(G)(y), g)
+            y_full = y + delta
+            g_full = G(y_full)
             if cfg.line_search == 0 or cfg.solver == "linear":
-                return y + delta, jnp.linalg.norm(delta)
+                return y_full, jnp.linalg.norm(delta), g_full
             # Backtracking only when the full step does not lower ||G||: then the first of
-            # 1/2, 1/4, ... that does (else the last). One extra residual in the common case.
+            # 1/2, 1/4, ... that does (else the last).
             g_norm = jnp.linalg.norm(g)
-            full_ok = jnp.linalg.norm(G(y + delta)) < g_norm
 
             def search(_):
-                trial = jax.vmap(lambda a: jnp.linalg.norm(G(y + a * delta)))(alphas[1:])
-                ok = trial < g_norm
-                return alphas[1:][jnp.where(jnp.any(ok), jnp.argmax(ok), alphas.shape[0] - 2)]
+                ys = y[None, :] + alphas[1:, None] * delta[None, :]
+                gs = jax.vmap(G)(ys)
+                ok = jnp.linalg.norm(gs, axis=-1) < g_norm
+                i = jnp.where(jnp.any(ok), jnp.argmax(ok), alphas.shape[0] - 2)
+                return ys[i], gs[i]
 
-            alpha = jax.lax.cond(full_ok, lambda _: alphas[0], search, None)
-            return y + alpha * delta, jnp.linalg.norm(delta)
+            y_new, g_new = jax.lax.cond(jnp.linalg.norm(g_full) < g_norm,
+                                        lambda _: (y_full, g_full), search, None)
+            return y_new, jnp.linalg.norm(delta), g_new
 
     else:
         raise ValueError(f"unknown theta solver {cfg.solver!r}: use 'fixed_point', 'newton' "
@@ -153,54 +160,69 @@ def _iteration(f_t, cfg: ThetaConfig, params, x, u, t, dt, f0):
     return advance
 
 
-def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
-    """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, iterations, norm)."""
+def _start(f_t, cfg: ThetaConfig, params, x, u, t, dt):
+    """``(advance, g0)``: the iteration and the residual G(x^0) at x^0 = x_k, which is
+    ``-dt * (theta f(x_k, t + dt) + (1 - theta) f(x_k, t))`` (None for the fixed-point
+    iteration, which does not carry it)."""
     f0 = _old_rhs(f_t, cfg, params, x, u, t)
     advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
+    if cfg.solver == "fixed_point":
+        return advance, None
+    return advance, -dt * _blend(cfg.theta, f_t(params, x, u, t + dt), lambda: f0)
+
+
+def _residual_norm(f_t, cfg, g, y, params, x, u, t, dt):
+    """||G(y)||_2 from the carried residual, or evaluated (fixed-point iteration)."""
+    if g is None:
+        g = _residual(f_t, cfg.theta, y, params, x, u, t, dt)
+    return jnp.linalg.norm(g)
+
+
+def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
+    """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, iterations, norm,
+    residual norm)."""
+    advance, g0 = _start(f_t, cfg, params, x, u, t, dt)
     if cfg.solver == "linear":  # one iteration, no loop
-        y, norm = advance(x)
-        return y, jnp.asarray(1, jnp.int32), norm
+        y, norm, g = advance(x, g0)
+        return y, jnp.asarray(1, jnp.int32), norm, jnp.linalg.norm(g)
 
     def cond(state):
-        _, it, norm = state
+        _, _, it, norm = state
         return (it < cfg.max_iter) & (norm > cfg.tol) & ~jnp.isnan(norm)
 
     def body(state):
-        y, it, _ = state
-        y_new, norm = advance(y)
-        return y_new, it + 1, norm
+        y, g, it, _ = state
+        y_new, norm, g_new = advance(y, g)
+        return y_new, g_new, it + 1, norm
 
-    init = (x, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, x.dtype))
-    y, it, norm = jax.lax.while_loop(cond, body, init)
-    return y, it, norm
+    init = (x, g0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, x.dtype))
+    y, g, it, norm = jax.lax.while_loop(cond, body, init)
+    return y, it, norm, _residual_norm(f_t, cfg, g, y, params, x, u, t, dt)
 
 
 def _solve_unrolled(f_t, cfg: ThetaConfig, params, x, u, t, dt):
     """Fixed max_iter iterations, freezing the iterate once converged (differentiable)."""
-    f0 = _old_rhs(f_t, cfg, params, x, u, t)
-    advance = _iteration(f_t, cfg, params, x, u, t, dt, f0)
+    advance, g0 = _start(f_t, cfg, params, x, u, t, dt)
 
     def body(state, _):
-        y, it, norm = state
+        y, g, it, norm = state
         active = (norm > cfg.tol) & ~jnp.isnan(norm)
-        y_new, new_norm = advance(y)
-        return (
-            jnp.where(active, y_new, y),
-            it + active.astype(jnp.int32),
-            jnp.where(active, new_norm, norm),
-        ), None
+        y_new, new_norm, g_new = advance(y, g)
+        keep = lambda new, old: jnp.where(active, new, old)  # noqa: E731
+        return (keep(y_new, y), None if g is None else keep(g_new, g),
+                it + active.astype(jnp.int32), keep(new_norm, norm)), None
 
-    init = (x, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, x.dtype))
+    init = (x, g0, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, x.dtype))
     length = 1 if cfg.solver == "linear" else cfg.max_iter
-    (y, it, norm), _ = jax.lax.scan(body, init, None, length=length)
-    return y, it, norm
+    (y, g, it, norm), _ = jax.lax.scan(body, init, None, length=length)
+    return y, it, norm, _residual_norm(f_t, cfg, g, y, params, x, u, t, dt)
 
 
 def _solve_with_stats(f_t, cfg, params, x, u, t, dt):
-    """The while-loop solve, returning ``(y, stats)`` with stats = (iterations, step norm)
-    as floats so that a custom derivative rule can give them zero tangents."""
-    y, it, norm = _solve_while(f_t, cfg, params, x, u, t, dt)
-    return y, jnp.stack([it.astype(y.dtype), norm])
+    """The while-loop solve, returning ``(y, stats)`` with stats = (iterations, step norm,
+    residual norm) as floats so that a custom derivative rule can give them zero tangents."""
+    y, it, norm, res = _solve_while(f_t, cfg, params, x, u, t, dt)
+    return y, jnp.stack([it.astype(y.dtype), norm, res])
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0, 1))
@@ -277,20 +299,18 @@ def theta_step(
         return y, info
 
     if config.linearization == "unrolled":
-        y, it, norm = _solve_unrolled(f_t, config, params, x, u, t, dt)
+        y, it, norm, residual = _solve_unrolled(f_t, config, params, x, u, t, dt)
     elif config.linearization in ("implicit", "explicit"):
         solve = _solve_implicit if config.linearization == "implicit" else _solve_explicit_tangent
         y, stats = solve(f_t, config, params, x, u, t, dt)
         stats = jax.lax.stop_gradient(stats)
-        it, norm = stats[0].astype(jnp.int32), stats[1]
+        it, norm, residual = stats[0].astype(jnp.int32), stats[1], stats[2]
     else:
         raise ValueError(
             f"unknown linearization {config.linearization!r}: "
             "use 'implicit', 'unrolled' or 'explicit'"
         )
-    residual = jnp.linalg.norm(
-        jax.lax.stop_gradient(_residual(f_t, config.theta, y, params, x, u, t, dt))
-    )
+    residual = jax.lax.stop_gradient(residual)
     converged = jnp.all(jnp.isfinite(y)) if config.solver == "linear" else norm <= config.tol
     info = ThetaInfo(it, converged, jax.lax.stop_gradient(norm), residual)
     return y, info
