@@ -18,18 +18,32 @@ Several processes may share one folder: the cache is size-limited
 (:data:`MAX_BYTES`, least recently used entries go first), which makes jax take a file lock
 (``filelock``) around every read and write, so no process reads an entry another one is
 still writing.
+
+Stored programs. JAX's cache skips XLA's compilation but not the tracing that computes its
+key, and tracing the default estimator's filter takes longer than loading its compiled code.
+:func:`stored_program` therefore also keeps the traced program itself (a serialised
+``jax.export`` module, in the cache folder's ``programs/``), keyed by the jaxest source, the
+jax version, the backend and the arguments' shapes, so that a later process neither traces
+nor compiles it. A file that cannot be read is rebuilt; files are written whole (a temporary
+file renamed into place), so processes sharing the folder never see half a program.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
+import tempfile
 from pathlib import Path
+from typing import Any, Callable
 
 MAX_BYTES = 4 * 2**30
 """Size limit of the cache folder [bytes]; the least recently used entries are evicted."""
 
-MIN_COMPILE_SECONDS = 1.0
-"""Programs that compile faster than this [s] are not stored (not worth a disk read)."""
+MIN_COMPILE_SECONDS = 0.0
+"""Programs that compile faster than this [s] are not stored. 0: every program is, also the
+~165 small ones of a filter run's preprocessing and bookkeeping (about 40 ms to compile, a few
+to load; storing them took a warm ``jaxest filter`` from 24 s to 17 s)."""
 
 _OFF = ("", "0", "off", "none", "no", "false")
 
@@ -47,6 +61,23 @@ def cache_dir() -> Path | None:
     return Path(platformdirs.user_cache_dir("jaxest")) / "xla"
 
 
+def repair(folder: Path) -> list[str]:
+    """Give every entry of a cache folder that lacks its access-time file one (marking it
+    least recently used), and return those entries' names.
+
+    jax writes an entry's program, then its access time; a process stopped between the two
+    (Ctrl-C, a kill) leaves a program without one, and from then on every later write to the
+    folder fails while jax sizes the folder (one warning per program, nothing stored).
+    """
+    repaired = []
+    for entry in Path(folder).glob("*-cache"):
+        atime = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+        if not atime.exists():
+            atime.write_bytes((0).to_bytes(8, "little"))
+            repaired.append(entry.name)
+    return repaired
+
+
 def enable_compilation_cache(folder: str | os.PathLike | None = None) -> Path | None:
     """Turn JAX's persistent compilation cache on in ``folder`` (default :func:`cache_dir`)
     and return the folder, or None when it is turned off. Call it before the first
@@ -57,7 +88,121 @@ def enable_compilation_cache(folder: str | os.PathLike | None = None) -> Path | 
     if path is None:
         return None
     path.mkdir(parents=True, exist_ok=True)
+    repair(path)
+    global _programs
+    _programs = path / "programs"
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     return path
+
+
+MAX_PROGRAMS = 64
+"""Stored programs kept (the most recently written); older ones are deleted."""
+
+_programs: Path | None = None
+_loaded: dict[str, Callable] = {}
+
+
+def programs_dir() -> Path | None:
+    """Where :func:`stored_program` keeps programs: ``programs/`` in the folder that
+    :func:`enable_compilation_cache` turned on, or None (nothing stored) before it is called
+    or when the cache is off."""
+    return _programs
+
+
+@functools.lru_cache(maxsize=1)
+def _environment() -> str:
+    """What a stored program depends on besides its arguments: the jaxest source, the jax
+    and jaxlib versions, float64, the backend and the device kind."""
+    import jax
+    import jaxlib
+
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        digest.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+    device = jax.devices()[0]
+    return "|".join([digest.hexdigest(), jax.__version__, jaxlib.__version__,
+                     str(jax.config.jax_enable_x64), device.platform, device.device_kind])
+
+
+def _write_whole(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    stored = sorted(path.parent.glob("*.jaxprogram"), key=lambda p: p.stat().st_mtime)
+    for old in stored[:-MAX_PROGRAMS]:
+        old.unlink(missing_ok=True)
+
+
+def committed(tree):
+    """``tree``'s arrays placed on (committed to) the default device. A jit program compiled
+    for uncommitted arguments (numpy arrays, a first call) is another program than the one for
+    committed ones (a previous call's outputs): without this, a loop that feeds a program its
+    own outputs compiles it twice."""
+    import jax
+
+    return jax.device_put(tree, jax.devices()[0])
+
+
+def stored_program(fn: Callable[..., tuple], args: tuple, key: str) -> Callable[..., tuple] | None:
+    """``fn`` as a program stored on disk (see the module docstring), or None when no
+    folder is turned on (:func:`programs_dir`).
+
+    fn: a pure function of array pytrees returning a flat tuple of arrays, whose every static
+    choice is named by ``key`` (e.g. the estimator's configuration; fn's closure is not
+    inspected). args: example arguments (shapes and dtypes are part of the key, values are
+    not). Returns ``run(*args) -> tuple of arrays`` for arguments of the same structure and
+    shapes: ``fn(*args)``'s numbers, from the stored program when one exists, else from a
+    new one that is stored for the next process; ``run.lower(*args).compile()`` compiles it
+    ahead (the later calls use that compilation).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    if _programs is None:
+        return None
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    leaves = [jnp.asarray(a) for a in leaves]
+    shapes = ";".join(f"{a.dtype}{a.shape}" for a in leaves)
+    name = hashlib.sha256("\n".join([key, str(treedef), shapes, _environment()])
+                          .encode()).hexdigest()[:40]
+    if name in _loaded:
+        return _loaded[name]
+    path = _programs / f"{name}.jaxprogram"
+    exported = None
+    if path.is_file():
+        try:
+            exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # noqa: BLE001  (truncated or foreign: build it again)
+            exported = None
+    if exported is None:
+        def flat(*xs):
+            return tuple(fn(*jax.tree_util.tree_unflatten(treedef, xs)))
+
+        specs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in leaves]
+        blob = jax.export.export(jax.jit(flat))(*specs).serialize()
+        # run what the next process will load: the same module, hence the same XLA cache key
+        exported = jax.export.deserialize(blob)
+        try:
+            _write_whole(path, bytes(blob))
+        except OSError:  # an unwritable folder costs the next run time, not this one
+            pass
+    call = jax.jit(exported.call)
+
+    def run(*a):
+        xs, td = jax.tree_util.tree_flatten(committed(a))
+        if td != treedef:
+            raise ValueError(f"stored program {key!r}: arguments of another structure")
+        return call(*xs)
+
+    run.lower = lambda *a: call.lower(*jax.tree_util.tree_leaves(committed(a)))  # compile ahead
+    _loaded[name] = run
+    return run

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxest import io
+from jaxest import cache, io
 from jaxest.biped import estimator as E
 from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
@@ -204,6 +204,34 @@ def _model(config: E.EstimatorConfig):
 
 _batch_filter = jax.jit(jax.vmap(ekf.filter, in_axes=(None, 0, None, 0, 0)))
 _batch_lean = jax.jit(jax.vmap(_lean, in_axes=(0, 0, 0)))
+
+
+def _filter_chunk(model, params, noise, belief, seg) -> tuple:
+    """One time chunk of a batch, filtering only: the lean per-step outputs (see
+    :func:`_lean`) and the last posterior's mean and covariance, as one flat tuple."""
+    res = jax.vmap(ekf.filter, in_axes=(None, 0, None, 0, 0))(model, params, noise, belief, seg)
+    lean = jax.vmap(_lean)(res, seg, params.gamma)
+    return (*lean, res.filtered.mean[:, -1], res.filtered.cov[:, -1])
+
+
+_batch_chunk = jax.jit(_filter_chunk, static_argnums=0)
+
+
+def _chunk_program(config: E.EstimatorConfig, args: tuple):
+    """``run(params, noise, belief, seg)`` for :func:`_filter_chunk`: the program stored on
+    disk when the cache is on (:func:`jaxest.cache.stored_program`: no tracing in a later
+    process), else the jit-compiled one."""
+    model = _model(config)
+    stored = cache.stored_program(functools.partial(_filter_chunk, model), args,
+                                  key=f"pipeline.filter_chunk {config!r}")
+    if stored is not None:
+        return stored
+
+    def run(*a):
+        return _batch_chunk(model, *cache.committed(a))
+
+    run.lower = lambda *a: _batch_chunk.lower(model, *cache.committed(a))
+    return run
 _batch_smooth_last = jax.jit(jax.vmap(lambda r: rts_smoother(r).smoothed))
 _batch_smooth = jax.jit(jax.vmap(lambda r, b: rts_smoother(r, b).smoothed))
 _batch_boundary = jax.jit(jax.vmap(boundary))
@@ -242,11 +270,8 @@ def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int 
     params = E.default_params(source, config, bparams.BipedParams(
         bparams.robot_from_metadata({})[0], bparams.CONTACT))
     batch, params_b, belief = _stack_batch([steps] * n_logs, [params] * n_logs, chunk)
-    noise = noise_for(source, config)
-    args = (_model(config), params_b, noise, belief, batch)
-    _batch_filter.lower(*args).compile()
-    result = jax.eval_shape(_batch_filter, *args)
-    _batch_lean.lower(result, batch, params_b.gamma).compile()
+    args = (params_b, noise_for(source, config), belief, batch)
+    _chunk_program(config, args).lower(*args).compile()
 
 
 def estimate_steps(
@@ -277,13 +302,19 @@ def estimate_steps(
     outs, fulls = [], []
     if progress is not None:  # before the first chunk, which compiles on first use
         progress(0, n_chunks * (2 if smooth else 1))
+    run = None
     for c in range(n_chunks):
         seg = jax.tree_util.tree_map(lambda a: a[:, c * chunk:(c + 1) * chunk], batch)
-        res = _batch_filter(model, params, noise, belief, seg)
-        belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
-        outs.append(jax.device_get(_batch_lean(res, seg, params.gamma)))
         if smooth:
+            res = _batch_filter(model, params, noise, belief, seg)
+            belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
+            outs.append(jax.device_get(_batch_lean(res, seg, params.gamma)))
             fulls.append(jax.device_get(res))
+        else:
+            run = run or _chunk_program(config, (params, noise, belief, seg))
+            *lean, last_mean, last_cov = run(params, noise, belief, seg)
+            belief = Gaussian(last_mean, last_cov)
+            outs.append(jax.device_get(tuple(lean)))
         if progress is not None:
             progress(c + 1, n_chunks * (2 if smooth else 1))
     cols = [np.concatenate([o[i] for o in outs], axis=1) for i in range(len(outs[0]))]

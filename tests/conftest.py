@@ -26,6 +26,10 @@ import jax  # noqa: E402  (after the cache directory is set: jax reads it at imp
 import pytest  # noqa: E402
 
 import jaxest  # noqa: E402, F401
+from jaxest import cache as _cache  # noqa: E402
+
+if Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).is_dir():  # entries a stopped run left half-written
+    _cache.repair(Path(os.environ["JAX_COMPILATION_CACHE_DIR"]))
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -22,6 +22,16 @@ def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     assert cache.cache_dir() == tmp_path / "xdg" / "jaxest" / "xla"
 
 
+def test_an_entry_left_without_its_access_time_is_repaired(tmp_path):
+    (tmp_path / "jit_f-1-cache").write_bytes(b"x")  # a process stopped between two writes
+    (tmp_path / "jit_g-2-cache").write_bytes(b"y")
+    (tmp_path / "jit_g-2-atime").write_bytes((5).to_bytes(8, "little"))
+    assert cache.repair(tmp_path) == ["jit_f-1-cache"]
+    assert (tmp_path / "jit_f-1-atime").read_bytes() == bytes(8)  # least recently used
+    assert (tmp_path / "jit_g-2-atime").read_bytes() == (5).to_bytes(8, "little")
+    assert cache.repair(tmp_path) == []
+
+
 def test_the_command_line_compiles_once_per_machine(tmp_path, jaxest_cli):
     folder = tmp_path / "cache"
     env = {"JAXEST_CACHE_DIR": str(folder)}
@@ -37,5 +47,53 @@ def test_the_command_line_compiles_once_per_machine(tmp_path, jaxest_cli):
     jaxest_cli("demo-core", "-o", "b.png", cwd=tmp_path, extra_env=env)
     again = used()
     # the second process read every program the first one stored instead of compiling it
-    # (it may store more: programs near the 1 s threshold fall on either side of it)
     assert all(again[k] > first[k] for k in first)
+
+
+def _fresh_store(monkeypatch, folder):
+    """Stored programs in ``folder``, as a new process that has turned the cache on sees
+    them (no program loaded yet); jax's own settings are left alone."""
+    monkeypatch.setattr(cache, "_programs", folder)
+    monkeypatch.setattr(cache, "_loaded", {})
+
+
+def test_a_stored_program_is_traced_once_per_machine(monkeypatch, tmp_path):
+    import jax.numpy as jnp
+    import numpy as np
+
+    traced = []
+
+    def fn(params, x):  # pytree arguments, a flat tuple out
+        traced.append(x.shape)
+        return params["a"] * jnp.sin(x), jnp.sum(x) + params["b"]
+
+    args = ({"a": jnp.asarray(2.0), "b": jnp.arange(3.0)}, jnp.linspace(0.0, 1.0, 5))
+    want = fn(*args)
+    monkeypatch.setattr(cache, "_programs", None)
+    assert cache.stored_program(fn, args, key="t") is None  # cache off: nothing stored
+
+    _fresh_store(monkeypatch, tmp_path / "programs")
+    got = cache.stored_program(fn, args, key="t")(*args)
+    files = list((tmp_path / "programs").glob("*.jaxprogram"))
+    assert len(files) == 1 and len(traced) == 2
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, w)
+
+    _fresh_store(monkeypatch, tmp_path / "programs")  # the next process: loads, no tracing
+    run = cache.stored_program(fn, args, key="t")
+    other = ({"a": jnp.asarray(-1.0), "b": jnp.ones(3)}, jnp.linspace(2.0, 3.0, 5))
+    for g, w in zip(run(*other), fn(*other)):  # new values, same shapes
+        np.testing.assert_array_equal(g, w)
+    assert len(traced) == 3  # only the reference call above traced fn
+
+    # another key or other shapes are other programs; a damaged file is built again
+    cache.stored_program(fn, args, key="u")
+    cache.stored_program(fn, (args[0], jnp.zeros(7)), key="t")
+    assert len(list((tmp_path / "programs").glob("*.jaxprogram"))) == 3
+    files[0].write_bytes(b"not a program")
+    _fresh_store(monkeypatch, tmp_path / "programs")
+    got = cache.stored_program(fn, args, key="t")(*args)
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, w)
+    assert files[0].read_bytes() != b"not a program"
+    assert not list((tmp_path / "programs").glob(".tmp-*"))  # written whole, renamed

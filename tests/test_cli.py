@@ -98,17 +98,23 @@ def test_help_explains_every_command():
     assert "--smooth" in r.output and "--preset" in r.output
 
 
-def test_compiling_ahead_is_what_the_filter_then_runs(short_logs):
+@pytest.mark.parametrize("stored", [False, True], ids=["jit", "stored"])
+def test_compiling_ahead_is_what_the_filter_then_runs(short_logs, stored, monkeypatch, tmp_path):
     """``compile_estimator`` (the demo runs it in a thread while it simulates) compiles
     exactly the programs ``estimate_steps`` needs: running the filter afterwards compiles
-    nothing new."""
+    nothing new; also when the filter is a stored program (``jaxest.cache``, what the
+    command line runs), which gives the numbers of the jit-compiled one bit for bit."""
+    from jaxest import cache
     from jaxest.biped import estimator as E
     from jaxest.core.theta import ThetaConfig
 
     import jax
 
     config = E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0))  # explicit Euler: fast
-    pipeline.compile_estimator(config)
+    monkeypatch.setattr(cache, "_programs", tmp_path / "programs" if stored else None)
+    monkeypatch.setattr(cache, "_loaded", {})
+    pipeline.compile_estimator(config, chunk=256)  # the logs are 2 chunks long: the second
+    assert len(list(tmp_path.glob("programs/*.jaxprogram"))) == int(stored)  # reuses it too
     log = io.read_log(short_logs[0])
     steps = pipeline.steps_from_log(log, config)
     params = pipeline.params_from_log(log, "SIM", config)
@@ -120,12 +126,19 @@ def test_compiling_ahead_is_what_the_filter_then_runs(short_logs):
     try:
         with jax.log_compiles(True):
             est = pipeline.estimate_steps([steps], [params], pipeline.noise_for("SIM", config),
-                                          config)[0]
+                                          config, chunk=256)[0]
     finally:
         logger.removeHandler(handler)
     assert np.all(np.isfinite(est.mean))
-    big = [m for m in compiled if "XLA compilation" in m and ("filter" in m or "_lean" in m)]
+    big = [m for m in compiled if "XLA compilation" in m
+           and any(k in m for k in ("filter", "_lean", "call"))]
     assert not big, big
+    if stored:
+        monkeypatch.setattr(cache, "_programs", None)
+        plain = pipeline.estimate_steps([steps], [params], pipeline.noise_for("SIM", config),
+                                        config, chunk=256)[0]
+        np.testing.assert_array_equal(est.mean, plain.mean)
+        np.testing.assert_array_equal(est.P_diag, plain.P_diag)
 
 
 def _estimate_metadata(path) -> dict:
