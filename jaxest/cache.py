@@ -35,7 +35,7 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 MAX_BYTES = 4 * 2**30
 """Size limit of the cache folder [bytes]; the least recently used entries are evicted."""
