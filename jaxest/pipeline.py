@@ -232,6 +232,8 @@ def _chunk_program(config: E.EstimatorConfig, args: tuple):
 
     run.lower = lambda *a: _batch_chunk.lower(model, *cache.committed(a))
     return run
+
+
 _batch_smooth_last = jax.jit(jax.vmap(lambda r: rts_smoother(r).smoothed))
 _batch_smooth = jax.jit(jax.vmap(lambda r, b: rts_smoother(r, b).smoothed))
 _batch_boundary = jax.jit(jax.vmap(boundary))
@@ -306,7 +308,7 @@ def estimate_steps(
     for c in range(n_chunks):
         seg = jax.tree_util.tree_map(lambda a: a[:, c * chunk:(c + 1) * chunk], batch)
         if smooth:
-            res = _batch_filter(model, params, noise, belief, seg)
+            res = _batch_filter(model, *cache.committed((params, noise, belief, seg)))
             belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
             outs.append(jax.device_get(_batch_lean(res, seg, params.gamma)))
             fulls.append(jax.device_get(res))
