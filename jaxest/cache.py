@@ -116,14 +116,14 @@ def _environment() -> str:
     """What a stored program depends on besides its arguments: the jaxest source, the jax
     and jaxlib versions, float64, the backend and the device kind."""
     import jax
-    import jaxlib
+    import jax.lib  # jax.lib.__version__: the jaxlib that jax runs on
 
     root = Path(__file__).resolve().parent
     digest = hashlib.sha256()
     for f in sorted(root.rglob("*.py")):
         digest.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
     device = jax.devices()[0]
-    return "|".join([digest.hexdigest(), jax.__version__, jaxlib.__version__,
+    return "|".join([digest.hexdigest(), jax.__version__, jax.lib.__version__,
                      str(jax.config.jax_enable_x64), device.platform, device.device_kind])
 
 
