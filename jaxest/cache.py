@@ -35,7 +35,7 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 MAX_BYTES = 4 * 2**30
 """Size limit of the cache folder [bytes]; the least recently used entries are evicted."""
@@ -153,17 +153,28 @@ def committed(tree):
     return jax.device_put(tree, jax.devices()[0])
 
 
-def stored_program(fn: Callable[..., tuple], args: tuple, key: str) -> Callable[..., tuple] | None:
+class Program(NamedTuple):
+    """A compiled program as two functions of the same arguments: ``call(*args)`` runs it
+    (also ``program(*args)``), ``lower(*args).compile()`` compiles it ahead, and the later
+    calls use that compilation."""
+
+    call: Callable[..., tuple]
+    lower: Callable[..., object]
+
+    def __call__(self, *args):
+        return self.call(*args)
+
+
+def stored_program(fn: Callable[..., tuple], args: tuple, key: str) -> Program | None:
     """``fn`` as a program stored on disk (see the module docstring), or None when no
     folder is turned on (:func:`programs_dir`).
 
     fn: a pure function of array pytrees returning a flat tuple of arrays, whose every static
     choice is named by ``key`` (e.g. the estimator's configuration; fn's closure is not
     inspected). args: example arguments (shapes and dtypes are part of the key, values are
-    not). Returns ``run(*args) -> tuple of arrays`` for arguments of the same structure and
-    shapes: ``fn(*args)``'s numbers, from the stored program when one exists, else from a
-    new one that is stored for the next process; ``run.lower(*args).compile()`` compiles it
-    ahead (the later calls use that compilation).
+    not). Returns a :class:`Program` for arguments of the same structure and shapes, giving
+    ``fn(*args)``'s numbers (a tuple of arrays), from the stored program when one exists, else
+    from a new one that is stored for the next process.
     """
     import jax
     import jax.numpy as jnp
@@ -198,12 +209,12 @@ def stored_program(fn: Callable[..., tuple], args: tuple, key: str) -> Callable[
             pass
     call = jax.jit(exported.call)
 
-    def run(*a):
+    def flat_args(a):
         xs, td = jax.tree_util.tree_flatten(committed(a))
         if td != treedef:
             raise ValueError(f"stored program {key!r}: arguments of another structure")
-        return call(*xs)
+        return xs
 
-    run.lower = lambda *a: call.lower(*jax.tree_util.tree_leaves(committed(a)))  # compile ahead
-    _loaded[name] = run
-    return run
+    program = Program(lambda *a: call(*flat_args(a)), lambda *a: call.lower(*flat_args(a)))
+    _loaded[name] = program
+    return program

@@ -202,36 +202,32 @@ def _model(config: E.EstimatorConfig):
     return H.with_divergence_reset(model) if config.reset else model
 
 
-_batch_filter = jax.jit(jax.vmap(ekf.filter, in_axes=(None, 0, None, 0, 0)))
-_batch_lean = jax.jit(jax.vmap(_lean, in_axes=(0, 0, 0)))
+_vmap_filter = jax.vmap(ekf.filter, in_axes=(None, 0, None, 0, 0))
+_vmap_lean = jax.vmap(_lean, in_axes=(0, 0, 0))
+_batch_filter = jax.jit(_vmap_filter)
+_batch_lean = jax.jit(_vmap_lean)
 
 
 def _filter_chunk(model, params, noise, belief, seg) -> tuple:
     """One time chunk of a batch, filtering only: the lean per-step outputs (see
     :func:`_lean`) and the last posterior's mean and covariance, as one flat tuple."""
-    res = jax.vmap(ekf.filter, in_axes=(None, 0, None, 0, 0))(model, params, noise, belief, seg)
-    lean = jax.vmap(_lean)(res, seg, params.gamma)
-    return (*lean, res.filtered.mean[:, -1], res.filtered.cov[:, -1])
+    res = _vmap_filter(model, params, noise, belief, seg)
+    return (*_vmap_lean(res, seg, params.gamma), res.filtered.mean[:, -1],
+            res.filtered.cov[:, -1])
 
 
 _batch_chunk = jax.jit(_filter_chunk, static_argnums=0)
 
 
-def _chunk_program(config: E.EstimatorConfig, args: tuple):
-    """``run(params, noise, belief, seg)`` for :func:`_filter_chunk`: the program stored on
-    disk when the cache is on (:func:`jaxest.cache.stored_program`: no tracing in a later
+def _chunk_program(config: E.EstimatorConfig, args: tuple) -> cache.Program:
+    """:func:`_filter_chunk` of ``args = (params, noise, belief, seg)``: the program stored
+    on disk when the cache is on (:func:`jaxest.cache.stored_program`: no tracing in a later
     process), else the jit-compiled one."""
     model = _model(config)
     stored = cache.stored_program(functools.partial(_filter_chunk, model), args,
                                   key=f"pipeline.filter_chunk {config!r}")
-    if stored is not None:
-        return stored
-
-    def run(*a):
-        return _batch_chunk(model, *cache.committed(a))
-
-    run.lower = lambda *a: _batch_chunk.lower(model, *cache.committed(a))
-    return run
+    return stored or cache.Program(lambda *a: _batch_chunk(model, *cache.committed(a)),
+                                   lambda *a: _batch_chunk.lower(model, *cache.committed(a)))
 
 
 _batch_smooth_last = jax.jit(jax.vmap(lambda r: rts_smoother(r).smoothed))
@@ -304,16 +300,17 @@ def estimate_steps(
     outs, fulls = [], []
     if progress is not None:  # before the first chunk, which compiles on first use
         progress(0, n_chunks * (2 if smooth else 1))
-    run = None
+    segment = lambda c: jax.tree_util.tree_map(  # noqa: E731
+        lambda a: a[:, c * chunk:(c + 1) * chunk], batch)
+    run = None if smooth else _chunk_program(config, (params, noise, belief, segment(0)))
     for c in range(n_chunks):
-        seg = jax.tree_util.tree_map(lambda a: a[:, c * chunk:(c + 1) * chunk], batch)
+        seg = segment(c)
         if smooth:
             res = _batch_filter(model, *cache.committed((params, noise, belief, seg)))
             belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
             outs.append(jax.device_get(_batch_lean(res, seg, params.gamma)))
             fulls.append(jax.device_get(res))
         else:
-            run = run or _chunk_program(config, (params, noise, belief, seg))
             *lean, last_mean, last_cov = run(params, noise, belief, seg)
             belief = Gaussian(last_mean, last_cov)
             outs.append(jax.device_get(tuple(lean)))
