@@ -177,12 +177,11 @@ def stored_program(fn: Callable[..., tuple], args: tuple, key: str) -> Program |
     from a new one that is stored for the next process.
     """
     import jax
-    import jax.numpy as jnp
 
     if _programs is None:
         return None
     leaves, treedef = jax.tree_util.tree_flatten(args)
-    leaves = [jnp.asarray(a) for a in leaves]
+    leaves = jax.device_put(leaves)  # not jnp.asarray, which compiles a program per leaf
     shapes = ";".join(f"{a.dtype}{a.shape}" for a in leaves)
     name = hashlib.sha256("\n".join([key, str(treedef), shapes, _environment()])
                           .encode()).hexdigest()[:40]

@@ -24,7 +24,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxest import io
@@ -86,16 +85,21 @@ def reference(log: io.Log) -> Reference:
     steps = E.prepare_steps(
         {k: getattr(log, k) for k in _plan_fields()}, _imu(log), log.imu_mask, log.t, log.dt,
         E.EstimatorConfig.thesis(), g=float(log.robot.get("g", 9.81)))
-    imu = steps.u.imu
+    phi, dphi = np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi)
     T = int(np.asarray(log.t).shape[0])
     odo = plan_odometry(log)
     x = np.zeros((T, 12))
-    x[:, 0], x[:, 3] = np.asarray(imu.phi[:, 0]), np.asarray(imu.dphi[:, 0])
-    x[:, 6], x[:, 9] = np.asarray(imu.phi[:, 1]), np.asarray(imu.dphi[:, 1])
+    x[:, 0], x[:, 3] = phi[:, 0], dphi[:, 0]
+    x[:, 6], x[:, 9] = phi[:, 1], dphi[:, 1]
     x[:, 8], x[:, 2] = odo[:, 0], odo[:, 1]
-    gamma = jnp.asarray(0.5)
-    com, vcom = jax.vmap(lambda xx, u: E.com_estimate(xx, u, gamma))(jnp.asarray(x), steps.u)
+    com, vcom = _com_of_states(x, steps.u, 0.5)
     return Reference(x, np.asarray(com), np.asarray(vcom))
+
+
+@jax.jit
+def _com_of_states(x, u, gamma):
+    """The COM position and velocity (T, 3) in I of states x (T, 12) under inputs u."""
+    return jax.vmap(lambda xx, uu: E.com_estimate(xx, uu, gamma))(x, u)
 
 
 def _plan_fields():

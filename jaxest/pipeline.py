@@ -86,8 +86,7 @@ def steps_from_log(
     last = np.maximum.accumulate(np.where(m, np.arange(m.shape[0]), -1))
     t = np.asarray(log.t)
     age = np.where(last >= 0, t - t[np.maximum(last, 0)], np.inf)
-    fresh = jnp.asarray(age <= max_hold)
-    return steps._replace(mask=steps.mask & fresh[:, None])
+    return steps._replace(mask=jax.device_put(np.asarray(steps.mask) & (age <= max_hold)[:, None]))
 
 
 def _steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
@@ -211,6 +210,11 @@ _batch_lean = jax.jit(_vmap_lean)
 def _filter_chunk(model, params, noise, belief, seg) -> tuple:
     """One time chunk of a batch, filtering only: the lean per-step outputs (see
     :func:`_lean`) and the last posterior's mean and covariance, as one flat tuple."""
+    if seg.z.shape[0] == 1:  # one log: the same filter without vmap, half the tracing time
+        params, belief, seg = jax.tree_util.tree_map(lambda a: a[0], (params, belief, seg))
+        res = ekf.filter(model, params, noise, belief, seg)
+        out = (*_lean(res, seg, params.gamma), res.filtered.mean[-1], res.filtered.cov[-1])
+        return tuple(a[None] for a in out)
     res = _vmap_filter(model, params, noise, belief, seg)
     return (*_vmap_lean(res, seg, params.gamma), res.filtered.mean[:, -1],
             res.filtered.cov[:, -1])
@@ -235,11 +239,15 @@ _batch_smooth = jax.jit(jax.vmap(lambda r, b: rts_smoother(r, b).smoothed))
 _batch_boundary = jax.jit(jax.vmap(boundary))
 
 
+_batch_prior = jax.jit(jax.vmap(E.initial_belief))
+
+
 def _stack_batch(steps_list, params_list, length: int):
-    """Padded batch of Steps (B, length), stacked params and the priors (B, ...)."""
-    batch, _ = core_data.stack_steps(list(steps_list), length=length)
-    params = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params_list)
-    return batch, params, jax.vmap(E.initial_belief)(params, batch)
+    """Padded batch of Steps (B, length) on the host (numpy: the chunks are sliced from
+    it), stacked params and the priors (B, ...)."""
+    batch = jax.device_get(core_data.stack_steps(list(steps_list), length=length)[0])
+    params = jax.device_put(jax.tree_util.tree_map(lambda *a: np.stack(a), *params_list))
+    return batch, params, _batch_prior(params, batch)
 
 
 _PLAN_WIDTHS = {"torso_yaw": (), "switch_yaw": (), "switch": (), "torso_tilt": (2,),

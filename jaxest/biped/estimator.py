@@ -627,11 +627,30 @@ def noise_preset(source: str, config: EstimatorConfig, *, force_std: float | Non
     if config.external_force:
         fq = (bparams.IMU_FORCE_Q if config.meas == "IMU" else 20.0**2) if force_std is None \
             else force_std**2
-        Q.append(jnp.eye(2) * fq)
+        Q.append(np.eye(2) * fq)
     if config.terrain:
-        Q.append(jnp.eye(2) * bparams.GROUND_Q)
-        R.append(jnp.eye(4) * bparams.GAP_R)
-    return Noise(jax.scipy.linalg.block_diag(*Q), jax.scipy.linalg.block_diag(*R))
+        Q.append(np.eye(2) * bparams.GROUND_Q)
+        R.append(np.eye(4) * bparams.GAP_R)
+    return jax.device_put(Noise(_block_diag(*Q), _block_diag(*R)))
+
+
+def _block_diag(*blocks) -> np.ndarray:
+    """The block-diagonal matrix of square host matrices (numpy: these are constants, and
+    eager jax would run a small compiled program for each)."""
+    blocks = [np.asarray(b, np.float64) for b in blocks]
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    i = 0
+    for b in blocks:
+        out[i:i + b.shape[0], i:i + b.shape[0]] = b
+        i += b.shape[0]
+    return out
+
+
+@jax.jit
+def _settled_height(biped: BipedParams) -> Array:
+    """The contact's static penetration [m] with the weight on both feet (4 points)."""
+    return _contact.static_penetration(biped.robot.m * biped.robot.g / 4.0, biped.contact)
 
 
 def default_params(
@@ -653,24 +672,23 @@ def default_params(
     """
     pv = bparams.preset(source, config.model, config.meas, "V")
     ps = bparams.preset(source, config.model, config.meas, "S")
-    P0 = jax.scipy.linalg.block_diag(pv.P0, ps.P0)
+    blocks = [pv.P0, ps.P0]
     if config.external_force:
-        P0 = jax.scipy.linalg.block_diag(P0, jnp.eye(2) * force_std0**2)
+        blocks.append(np.eye(2) * force_std0**2)
     if config.terrain:
-        P0 = jax.scipy.linalg.block_diag(P0, jnp.eye(2) * ground_std0**2)
+        blocks.append(np.eye(2) * ground_std0**2)
     if config.pads_per_point != 1.0:
         c = biped.contact
         biped = biped._replace(contact=c._replace(c_cont=c.c_cont * config.pads_per_point,
                                                   d_cont=c.d_cont * config.pads_per_point))
-    x0 = jnp.zeros(config.n)
+    x0 = np.zeros(config.n)
     if config.settled_prior and config.model == "KON":
-        z0 = _contact.static_penetration(biped.robot.m * biped.robot.g / 4.0, biped.contact)
-        x0 = x0.at[1].set(z0).at[7].set(z0)
+        x0[[1, 7]] = _settled_height(biped)
     return EstimatorParams(
         biped=biped,
-        gamma=jnp.asarray(bparams.FILTER.gamma, jnp.float64),
-        x0=x0,
-        P0=P0,
+        gamma=jax.device_put(np.float64(bparams.FILTER.gamma)),
+        x0=jax.device_put(x0),
+        P0=jax.device_put(_block_diag(*blocks)),
     )
 
 
@@ -743,22 +761,8 @@ def prepare_steps(
     prev = _previous_sample_index(mask, last, config.imu_mode == "hold")
 
     def sample(idx):
-        return imu_mod.ImuSample(*(jnp.asarray(np.asarray(imu[k])[idx]) for k in
+        return imu_mod.ImuSample(*(np.asarray(imu[k])[idx] for k in
                                    ("orientation", "angular_velocity", "linear_acceleration")))
-
-    yaw = jnp.asarray(plan["torso_yaw"])
-    cur = imu_mod.imu_in_inertial_frame(sample(last), yaw, g=g,
-                                        approximation=config.imu_approximation)
-    old = imu_mod.imu_in_inertial_frame(sample(prev), yaw, g=g,
-                                        approximation=config.imu_approximation)
-    phi_V, dphi_V, phi_S, dphi_S = imu_mod.plane_inclinations(
-        cur, jnp.asarray(plan["torso_tilt"]), jnp.asarray(plan["torso_tilt_rate"]))
-    imu_step = ImuStep(
-        phi=jnp.stack([phi_V, phi_S], -1),
-        dphi=jnp.stack([dphi_V, dphi_S], -1),
-        acc=cur.acceleration,
-        acc_prev=old.acceleration,
-    )
 
     def held(ft):
         if ft is None:
@@ -768,13 +772,52 @@ def prepare_steps(
         i = _forward_fill_index(fm)
         return {k: np.asarray(ft[k])[i] for k in ("force", "torque")}
 
-    right, left = held(ft_right), held(ft_left)
+    if config.imu_mode == "hold":
+        rows = np.cumsum(mask) > 0  # from the first sample on, every step
+    else:
+        rows = mask
+    host = ({k: np.asarray(v) for k, v in plan.items()}, sample(last), sample(prev),
+            held(ft_right), held(ft_left), rows, np.asarray(t, np.float64),
+            np.broadcast_to(np.asarray(dt, np.float64), mask.shape))
+    T = mask.shape[0]
+    if T == 0:
+        return _steps_arrays(config, float(g), *host)
+    # One program per (config, padded length): lengths are rounded up to whole blocks, the
+    # padding repeats the last step and is cut off again on the host.
+    T_pad = -(-T // _PREPARE_BLOCK) * _PREPARE_BLOCK
+    padded = jax.tree_util.tree_map(
+        lambda a: np.pad(a, [(0, T_pad - T)] + [(0, 0)] * (a.ndim - 1), mode="edge"), host)
+    steps = jax.device_get(_prepare_program(config, float(g), *padded))
+    return jax.device_put(jax.tree_util.tree_map(lambda a: a[:T], steps))
+
+
+_PREPARE_BLOCK = 1024
+
+
+def _steps_arrays(config: EstimatorConfig, g: float, plan: dict, cur: imu_mod.ImuSample,
+                  prev: imu_mod.ImuSample, right: dict | None, left: dict | None,
+                  rows: Array, t: Array, dt: Array) -> Steps:
+    """The array part of :func:`prepare_steps`, one traceable function of the host's
+    gathered samples: ``cur`` / ``prev`` the current and previous IMU sample of each step,
+    ``right`` / ``left`` the held wrenches (or None), ``rows`` (T,) bool the steps that
+    carry a measurement."""
+    yaw = jnp.asarray(plan["torso_yaw"])
+    cur = imu_mod.imu_in_inertial_frame(cur, yaw, g=g, approximation=config.imu_approximation)
+    old = imu_mod.imu_in_inertial_frame(prev, yaw, g=g, approximation=config.imu_approximation)
+    phi_V, dphi_V, phi_S, dphi_S = imu_mod.plane_inclinations(
+        cur, jnp.asarray(plan["torso_tilt"]), jnp.asarray(plan["torso_tilt_rate"]))
+    imu_step = ImuStep(
+        phi=jnp.stack([phi_V, phi_S], -1),
+        dphi=jnp.stack([dphi_V, dphi_S], -1),
+        acc=cur.acceleration,
+        acc_prev=old.acceleration,
+    )
     uV = dyn.plane_input(plan, "V", right, left)
     uS = dyn.plane_input(plan, "S", right, left)
-    T = mask.shape[0]
+    T = rows.shape[0]
     n = config.n
-    feet = np.stack([np.asarray(plan["right_foot_position"])[:, 2],
-                     np.asarray(plan["left_foot_position"])[:, 2]], -1)
+    feet = jnp.stack([jnp.asarray(plan["right_foot_position"])[:, 2],
+                      jnp.asarray(plan["left_foot_position"])[:, 2]], -1)
     u = BipedInput(
         V=uV,
         S=uS,
@@ -783,12 +826,8 @@ def prepare_steps(
         imu=imu_step,
         x_prev=jnp.zeros((T, n)),
         x_pred=jnp.zeros((T, n)),
-        swing=jnp.asarray(np.clip(feet / config.swing_height, 0.0, 1.0)),
+        swing=jnp.clip(feet / config.swing_height, 0.0, 1.0),
     )
-    if config.imu_mode == "hold":
-        rows = np.cumsum(mask) > 0  # from the first sample on, every step
-    else:
-        rows = mask
     z = jnp.zeros((T, config.m))
     zmask = jnp.broadcast_to(jnp.asarray(rows)[:, None], z.shape)
     if config.meas == "IMU":  # the sensor's own quantities, no previous estimate involved
@@ -798,6 +837,9 @@ def prepare_steps(
              imu_step.phi[:, 1], imu_step.dphi[:, 1], a[:, 0], a[:, 2]], -1))
     k = 8 if config.meas != "FULL" else 12
     if config.terrain:  # a foot's gap is measured while the plan has it on the ground
-        stance = jnp.asarray(feet < 0.2 * config.swing_height)
+        stance = feet < 0.2 * config.swing_height
         zmask = zmask.at[:, k:k + 4].set(jnp.concatenate([stance, stance], -1))
-    return make_steps(z, mask=zmask, u=u, t=jnp.asarray(t), dt=jnp.asarray(dt))
+    return make_steps(z, mask=zmask, u=u, t=t, dt=dt)
+
+
+_prepare_program = jax.jit(_steps_arrays, static_argnums=(0, 1))

@@ -51,6 +51,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 
 import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created)
+import jax
 import jax.numpy as jnp
 
 Array = Any
@@ -336,11 +337,11 @@ def preset(source: Source, model: Model, meas: Meas, plane: Plane) -> NoisePrese
         q, r = _Q_DIAG_IMU, _R_DIAG_IMU
     else:
         q, r = _Q_DIAG[(s, mo, me, p)], _R_DIAG[(s, mo, me, p)]
-    return NoisePreset(
-        Q=jnp.diag(jnp.asarray(q, dtype=jnp.float64)),
-        R=jnp.diag(jnp.asarray(r, dtype=jnp.float64)),
-        P0=jnp.diag(jnp.asarray(_P0_DIAG[(s, p)], dtype=jnp.float64)),
-    )
+    return jax.device_put(NoisePreset(  # built on the host: eager jax compiles per op
+        Q=np.diag(np.asarray(q, dtype=np.float64)),
+        R=np.diag(np.asarray(r, dtype=np.float64)),
+        P0=np.diag(np.asarray(_P0_DIAG[(s, p)], dtype=np.float64)),
+    ))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -64,22 +64,23 @@ def stack_steps(logs: Sequence[Steps], length: int | None = None) -> tuple[Steps
     Padded rows repeat the log's last row with every mask False, so they are pure
     predictions that add exactly 0 to the log-likelihood. Returns ``(steps, lengths (B,))``.
     ``length`` pads to a fixed T (e.g. a bucket size) to avoid recompiling per batch.
+    Works on the host (concrete arrays, not inside ``jit``).
     """
     lengths = np.array([s.z.shape[0] for s in logs])
     T = int(lengths.max()) if length is None else int(length)
     if T < lengths.max():
         raise ValueError(f"length={T} is shorter than the longest log ({lengths.max()} steps)")
 
-    def pad(s: Steps) -> Steps:
-        n_pad = T - s.z.shape[0]
-        idx = jnp.concatenate([jnp.arange(s.z.shape[0]), jnp.full((n_pad,), s.z.shape[0] - 1)])
-        padded = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], s)
-        valid = (jnp.arange(T) < s.z.shape[0])[:, None]
-        return padded._replace(mask=padded.mask & valid)
+    def pad(s: Steps) -> Steps:  # on the host: no XLA program per leaf and length
+        n = s.z.shape[0]
+        idx = np.concatenate([np.arange(n), np.full((T - n,), n - 1)])
+        padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], s)
+        return padded._replace(mask=padded.mask & (np.arange(T) < n)[:, None])
 
     padded = [pad(s) for s in logs]
-    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *padded)
-    return batch, jnp.asarray(lengths)
+    # device_put, not jnp.asarray: the latter runs (and compiles) a program per leaf
+    return jax.device_put(jax.tree_util.tree_map(lambda *a: np.stack(a), *padded)), \
+        jax.device_put(lengths)
 
 
 def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
