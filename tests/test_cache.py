@@ -97,3 +97,21 @@ def test_a_stored_program_is_traced_once_per_machine(monkeypatch, tmp_path):
         np.testing.assert_array_equal(g, w)
     assert files[0].read_bytes() != b"not a program"
     assert not list((tmp_path / "programs").glob(".tmp-*"))  # written whole, renamed
+
+
+def test_the_simulator_runs_from_its_stored_program(monkeypatch, tmp_path):
+    """``simulate_scenario`` (what ``jaxest simulate`` and ``jaxest demo`` run) uses a
+    stored program when the cache is on, with the numbers of the jit-compiled simulator."""
+    import jax
+    import numpy as np
+
+    from jaxest.biped import simulate as sim
+
+    monkeypatch.setattr(cache, "_programs", None)
+    want = sim.simulate_scenario("walk", 0, 0.4)  # as tests/tuning/test_biped.py
+    _fresh_store(monkeypatch, tmp_path / "programs")
+    got = sim.simulate_scenario("walk", 0, 0.4)  # as tests/tuning/test_biped.py
+    assert len(list((tmp_path / "programs").glob("*.jaxprogram"))) == 1
+    assert isinstance(got, sim.SimLog)
+    for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        np.testing.assert_array_equal(g, w)

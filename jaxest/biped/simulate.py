@@ -96,6 +96,7 @@ import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created
 import jax
 import jax.numpy as jnp
 
+from jaxest import cache
 from jaxest.biped import contact as _contact
 from jaxest.biped.gait import (  # noqa: F401  (re-exported)
     PLAN_FIELDS,
@@ -825,4 +826,8 @@ def simulate_scenario(
     gait, dist = scenario(name)
     T = int(round(duration / dt))
     sensors = SensorParams() if sensors is None else sensors
-    return simulate(jax.random.PRNGKey(seed), gait, dist, sensors, T, dt=dt, substeps=substeps)
+    args = (jax.random.PRNGKey(seed), gait, dist, sensors)
+    run = partial(simulate, T=T, dt=dt, substeps=substeps)
+    # the stored program where the command line turned it on: no tracing in a later process
+    stored = cache.stored_program(run, args, key=f"simulate T={T} dt={dt} substeps={substeps}")
+    return SimLog(*stored(*args)) if stored else run(*args)
