@@ -74,6 +74,8 @@ class PlaneInput(NamedTuple):
                      zeros for flat ground (KON only)
         dground: (4,) its rate [m/s] (zeros for a ground at rest): the contact damper sees
                      dg_N = dr_j,3 - dground_j
+    Plane data (optional, see :func:`as_front_plane`):
+        geometry: :class:`PlaneGeometry` or None (None: the plane's own, from the robot)
     """
 
     r_com: Array
@@ -97,6 +99,56 @@ class PlaneInput(NamedTuple):
     F_ext: Array
     ground: Array
     dground: Array
+    geometry: "PlaneGeometry | None" = None
+
+
+class PlaneGeometry(NamedTuple):
+    """What distinguishes the planes once the side plane is written in the front plane's
+    axes (:func:`as_front_plane`): the contact points' horizontal offsets from their nodes
+    (A, B from E; C, D from F) (4,) [m], the force-sensor points' horizontal offsets (K from
+    E, L from F) (2,) [m], and the plane's moment of inertia theta_i [kg m²]."""
+
+    contact: Array
+    sensor: Array
+    theta: Array
+
+
+def plane_geometry(robot: RobotParams, plane: Plane) -> PlaneGeometry:
+    """The :class:`PlaneGeometry` of ``plane`` in the front plane's axes (eq. B.10, B.11,
+    B.30, B.31, B.42-B.45, B.62-B.65; differentiable in the robot's parameters)."""
+    kin._check_plane(plane)
+    if plane == "V":
+        return PlaneGeometry(jnp.stack([-robot.b2, robot.b1, -robot.b1, robot.b2]),
+                             jnp.stack([robot.v, -robot.v]), jnp.asarray(robot.theta_V))
+    return PlaneGeometry(jnp.stack([-robot.l1, robot.l2, -robot.l1, robot.l2]),
+                         jnp.stack([robot.u, robot.u]), jnp.asarray(robot.theta_S))
+
+
+_POLAR = ("r_com", "dr_com", "ddr_com", "r_E", "dr_E", "r_F", "dr_F", "F_K", "F_L", "F_ext")
+
+
+def as_front_plane(u: PlaneInput, robot: RobotParams, plane: Plane) -> PlaneInput:
+    """``u`` of ``plane`` as an input of the front plane's model with the same state.
+
+    The side plane is the front plane with x and y swapped: that swap maps the rotation
+    about +y by phi onto the rotation about -x by phi, so positions, velocities and forces
+    swap their x and y components and moments (axial vectors, the swap is a reflection)
+    change sign as well. What differs then is data: the feet's offsets and the inertia
+    (:class:`PlaneGeometry`). ``state_function(model, "V")`` of the result equals
+    ``state_function(model, plane)`` of ``u`` to rounding; the planes can then share one
+    program (``vmap`` over a stack of the two).
+    """
+    geometry = plane_geometry(robot, plane)
+    if plane == "V":
+        return u._replace(geometry=geometry)
+    swap = lambda a: jnp.stack([a[..., 1], a[..., 0], a[..., 2]], -1)  # noqa: E731
+    return u._replace(**{k: swap(getattr(u, k)) for k in _POLAR},
+                      M_K=-swap(u.M_K), M_L=-swap(u.M_L), geometry=geometry)
+
+
+def _theta(u: PlaneInput, robot: RobotParams, plane: Plane) -> Array:
+    """theta_i: the input's geometry's where it carries one, else the robot's."""
+    return robot.theta(plane) if u.geometry is None else u.geometry.theta
 
 
 # ----------------------------------------------------------------------------------------------
@@ -257,7 +309,7 @@ def mass_matrix(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) -> Ar
     """
     phi = kin.split_state(x)[0]
     k1, k2, k3 = kin.k_terms(phi, u.r_com, plane)
-    m, th = robot.m, robot.theta(plane)
+    m, th = robot.m, _theta(u, robot, plane)
     z = jnp.zeros_like(k1)
     return jnp.stack(
         [
@@ -276,7 +328,7 @@ def mass_matrix_inverse(x: Array, u: PlaneInput, robot: RobotParams, plane: Plan
     """
     phi = kin.split_state(x)[0]
     k1, k2, _ = kin.k_terms(phi, u.r_com, plane)
-    m, th = robot.m, robot.theta(plane)
+    m, th = robot.m, _theta(u, robot, plane)
     im = 1.0 / m + jnp.zeros_like(k1)
     return jnp.stack(
         [
@@ -386,7 +438,7 @@ def h_vector(
     d = ddr + 2.0 * jnp.cross(w, dr) + jnp.cross(w, jnp.cross(w, r))
     JT = kin.jacobian_translation(phi, r, plane)
     JR = kin.jacobian_rotation(plane)
-    th = robot.theta(plane)
+    th = _theta(u, robot, plane)
     T1 = jnp.stack([-th * u.ddbeta, jnp.zeros_like(th), jnp.zeros_like(th)]).astype(jnp.float64)
     return T1 + kin.matvec(JT.T, F_e - robot.m * kin.matvec(A, d)) + kin.matvec(JR.T, M_e)
 

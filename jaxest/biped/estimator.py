@@ -7,6 +7,8 @@ dx_S)`` (LOG_FORMAT.md conventions), optionally followed by the external-force e
 ``(F_y, F_x)`` (2,) [N] and the terrain states ``(g_r, g_l)`` (2,) [m]. In the thesis the two
 planes' dynamics are independent; the joint state is needed because the stance switch (eq.
 3.38/3.39) mixes y_V with x_S, and a joint covariance lets that mix be propagated exactly.
+Both planes' model runs as one ``vmap`` of the front plane's over the two planes' inputs
+(:func:`jaxest.biped.dynamics.as_front_plane`), so that a program holds one copy of it.
 
 Variants (all static, in :class:`EstimatorConfig`; the default estimator's values in
 brackets where they differ from the thesis's):
@@ -370,32 +372,43 @@ def _sole_centre_heights(robot, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput
     return uV, uS
 
 
-def _plane_functions(config: EstimatorConfig):
-    fV = dyn.state_function(config.model, "V", exact_friction=config.exact_friction)
-    fS = dyn.state_function(config.model, "S", exact_friction=config.exact_friction)
-    return fV, fS
+def _plane_rates(config: EstimatorConfig):
+    """``rates(p, x, uV, uS, t) -> (dx_V/dt, dx_S/dt)``, each (6,): both planes' state
+    functions as one vmapped front-plane model (:func:`_both_planes`)."""
+    f = dyn.state_function(config.model, "V", exact_friction=config.exact_friction)
+
+    def rates(p: EstimatorParams, x: Array, uV, uS, t):
+        d = jax.vmap(lambda xi, ui: f(xi, ui, t, p.biped))(
+            jnp.stack([x[:6], x[6:12]]), _both_planes(p.biped.robot, uV, uS))
+        return d[0], d[1]
+
+    return rates
+
+
+def _both_planes(robot, uV: dyn.PlaneInput, uS: dyn.PlaneInput) -> dyn.PlaneInput:
+    """Both planes' inputs as front-plane inputs, stacked on a leading axis of 2
+    (:func:`jaxest.biped.dynamics.as_front_plane`): one ``vmap`` then runs both planes'
+    model, so that a program holds one copy of it instead of two."""
+    return jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]),
+                                  dyn.as_front_plane(uV, robot, "V"),
+                                  dyn.as_front_plane(uS, robot, "S"))
 
 
 def _transition_factory(config: EstimatorConfig):
-    fV, fS = _plane_functions(config)
+    f = dyn.state_function(config.model, "V", exact_friction=config.exact_friction)
 
-    def rhs_V(p: BipedParams, x, u, t):
-        return fV(x, u, t, p)
-
-    def rhs_S(p: BipedParams, x, u, t):
-        return fS(x, u, t, p)
+    def rhs(p: BipedParams, x, u, t):
+        return f(x, u, t, p)
 
     def transition(p: EstimatorParams, x: Array, u: BipedInput, t: Array, dt: Array):
         x = _switch(config, x, u)
         uV, uS = _with_states(config, u, x, p.biped)
-        xV, iV = theta_step(rhs_V, p.biped, x[:6], uV, t, dt, config.theta)
-        xS, iS = theta_step(rhs_S, p.biped, x[6:12], uS, t, dt, config.theta)
-        info = ThetaInfo(
-            jnp.maximum(iV.iterations, iS.iterations),
-            iV.converged & iS.converged,
-            jnp.maximum(iV.step_norm, iS.step_norm),
-            jnp.maximum(iV.residual, iS.residual),
-        )
+        # both planes in one vmap: each plane's Newton iteration stops where it converges
+        step = lambda xi, ui: theta_step(rhs, p.biped, xi, ui, t, dt, config.theta)  # noqa: E731
+        y, i2 = jax.vmap(step)(jnp.stack([x[:6], x[6:12]]), _both_planes(p.biped.robot, uV, uS))
+        xV, xS = y[0], y[1]
+        info = ThetaInfo(jnp.max(i2.iterations), jnp.all(i2.converged), jnp.max(i2.step_norm),
+                         jnp.max(i2.residual))
         rest = x[N_BASE:]
         if config.ground_index is not None:  # a swinging foot's ground relaxes to the floor
             i = config.ground_index - N_BASE
@@ -408,14 +421,13 @@ def _transition_factory(config: EstimatorConfig):
 
 def _acc_measurement(config: EstimatorConfig):
     """h of eq. 3.30/3.31 for both planes: (phi, dphi, ddz, ddh)_V and _S, (8,)."""
-    fV, fS = _plane_functions(config)
+    rates = _plane_rates(config)
 
     def h(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
         if config.acc_evaluation == "previous":  # eq. 3.32/3.33: evaluate at x_prev
             x = x - u.x_pred + u.x_prev
         uV, uS = _with_states(config, u, x, p.biped)
-        dV = fV(x[:6], uV, t, p.biped)
-        dS = fS(x[6:12], uS, t, p.biped)
+        dV, dS = rates(p, x, uV, uS, t)
         z = jnp.stack([x[0], x[3], dV[4], dV[5], x[6], x[9], dS[4], dS[5]])
         return _with_gap_rows(config, p, x, uV, uS, z)
 
@@ -428,12 +440,13 @@ def _imu_measurement(config: EstimatorConfig):
     from the model's accelerations with every term of eq. B.15/B.35 (the angular
     acceleration's included, which E.6/E.7 drop). Nothing in it depends on the previous
     estimate, unlike z_full."""
-    fV, fS = _plane_functions(config)
+    rates = _plane_rates(config)
 
     def h(p: EstimatorParams, x: Array, u: BipedInput, t: Array) -> Array:
         uV, uS = _with_states(config, u, x, p.biped)
-        aV = kin.com_acceleration(x[:6], fV(x[:6], uV, t, p.biped)[3:], uV, "V")
-        aS = kin.com_acceleration(x[6:12], fS(x[6:12], uS, t, p.biped)[3:], uS, "S")
+        dV, dS = rates(p, x, uV, uS, t)
+        aV = kin.com_acceleration(x[:6], dV[3:], uV, "V")
+        aS = kin.com_acceleration(x[6:12], dS[3:], uS, "S")
         z = jnp.stack([x[0], x[3], aV[1], aV[2], x[6], x[9], aS[0], aS[2]])
         return _with_gap_rows(config, p, x, uV, uS, z)
 

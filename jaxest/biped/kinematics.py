@@ -298,7 +298,8 @@ def sensor_points(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) -> 
     """
     rE, _, rF, _ = foot_nodes(x, u, plane)
     ar, al, _, _ = foot_angles(x, u)
-    oK, oL = sensor_offsets(robot, plane)
+    oK, oL = sensor_offsets(robot, plane) if u.geometry is None else _front(
+        u.geometry.sensor, robot.w)
     return rE + matvec(rotation(ar, plane), oK), rF + matvec(rotation(al, plane), oL)
 
 
@@ -317,6 +318,14 @@ def contact_offsets(robot: RobotParams, plane: Plane) -> Array:
     return _mat(rows)
 
 
+def _front(horizontal: Array, vertical: Array = 0.0) -> Array:
+    """Offsets (k, 3) in the front plane's foot frame from their horizontal (y) parts (k,)
+    and a common vertical part: the points of an input's :class:`PlaneGeometry`."""
+    h = jnp.asarray(horizontal, dtype=jnp.float64)
+    z = jnp.zeros_like(h)
+    return jnp.stack([z, h, z + vertical], -1)
+
+
 def contact_points(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) -> tuple[Array, Array]:
     """Positions and velocities in I of the contact points A, B, C, D, each (4, 3).
 
@@ -328,7 +337,7 @@ def contact_points(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) ->
     """
     rE, drE, rF, drF = foot_nodes(x, u, plane)
     ar, al, dar, dal = foot_angles(x, u)
-    o = contact_offsets(robot, plane)
+    o = contact_offsets(robot, plane) if u.geometry is None else _front(u.geometry.contact)
     Rr, Rl = rotation(ar, plane), rotation(al, plane)
     dRr, dRl = rotation_derivative(ar, plane), rotation_derivative(al, plane)
     r = jnp.stack([rE + matvec(Rr, o[0]), rE + matvec(Rr, o[1]),

@@ -529,3 +529,36 @@ def test_virtual_sensor_wrenches_balance_at_equilibrium():
     # moment of the sole forces about K: the contact centroid lies (l2 - l1)/2 - u from K in x
     lever = (R.l2 - R.l1) / 2 - R.u
     np.testing.assert_allclose(MK[1], -lever * FK[2], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("model", ["KMS", "KON"])
+def test_each_plane_is_the_front_plane_model_of_its_mirrored_input(model):
+    """``as_front_plane``: the side plane's model equals the front plane's on the input with
+    x and y swapped (moments also negated) and the side plane's feet and inertia as data,
+    on random states and plans in and out of contact, with the ground raised under some
+    points and an external force; also as a vmap over the stacked planes (what the
+    estimator runs), and in the Jacobians."""
+    rng = np.random.default_rng(7)
+    f_front = D.state_function(model, "V")
+    for support in ("double", "single"):
+        for _ in range(4):
+            x = random_state(rng)
+            u = random_input(rng, support)._replace(
+                F_ext=jnp.asarray(rng.uniform(-30, 30, 3)),
+                ground=jnp.asarray(rng.uniform(-1e-3, 1e-3, 4)))
+            own = [f_jit(x, u, model, p) for p in ("V", "S")]
+            mirrored = [D.as_front_plane(u, R, p) for p in ("V", "S")]
+            for o, m in zip(own, mirrored):
+                np.testing.assert_allclose(f_front(x, m, 0.0, PRM), o, rtol=1e-13, atol=1e-12)
+            both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), *mirrored)
+            stacked = jax.vmap(lambda xi, ui: f_front(xi, ui, 0.0, PRM))(jnp.stack([x, x]), both)
+            np.testing.assert_allclose(stacked, jnp.stack(own), rtol=1e-13, atol=1e-12)
+            J = jax.jacfwd(lambda xx: f_front(xx, mirrored[1], 0.0, PRM))(x)
+            np.testing.assert_allclose(J, jac_ad(x, u, model, "S"), rtol=1e-11, atol=1e-8)
+    # the geometry is the robot's, so gradients with respect to it reach the side plane
+    f_side = D.state_function(model, "S")
+    g = jax.grad(lambda r: f_front(x, D.as_front_plane(u, r, "S"), 0.0,
+                                   PRM._replace(robot=r))[3])(R)
+    g_own = jax.grad(lambda r: f_side(x, u, 0.0, PRM._replace(robot=r))[3])(R)
+    for a, b in zip(g, g_own):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
