@@ -486,8 +486,9 @@ def stance_gaps(config: EstimatorConfig, p: EstimatorParams, x: Array, u: BipedI
 
 def _gaps(p: EstimatorParams, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput) -> Array:
     """:func:`stance_gaps` from the plane inputs with the estimated states applied."""
-    gV, _, _ = kin.contact_gaps(x[:6], uV, p.biped.robot, "V")
-    gS, _, _ = kin.contact_gaps(x[6:12], uS, p.biped.robot, "S")
+    robot = p.biped.robot
+    gV, gS = jax.vmap(lambda xi, ui: kin.contact_gaps(xi, ui, robot, "V")[0])(
+        jnp.stack([x[:6], x[6:12]]), _both_planes(robot, uV, uS))  # heights: mirror-invariant
     tau = GAP_SCALE
 
     def lower(a, b):
