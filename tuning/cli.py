@@ -7,6 +7,7 @@ them; it prints a summary and returns an exit code (0 ok, 2 bad input).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import sys
 import time
 from typing import Mapping, Sequence
@@ -294,12 +295,19 @@ def tune_command(
     else:
         obj = O.rate_objective(problem, remat_chunk=remat_chunk)
 
+    # everything the objective holds as constants: the stored gradient program's key
+    constants = (noise0, base_params, frozen_r, reference if objective == "truth" else None)
+    program_key = hashlib.sha256(repr((
+        E.config_to_dict(config), objective, kind, share_planes, fit_p0, tuple(model_params),
+        remat_chunk, components, NEES_WEIGHT, SCORED_STATES)).encode() + b"".join(
+        np.ascontiguousarray(np.asarray(a)).tobytes()
+        for a in jax.tree_util.tree_leaves(constants))).hexdigest()
     fcfg = FitConfig(steps=int(steps), learning_rate=float(lr), warmup_steps=int(warmup),
                      batch_size=batch_size, seed=int(seed), patience=patience,
                      checkpoint=checkpoint, progress=progress)
     try:
         res = fit(obj, param.init(), train, vbatch, fcfg, trainable=param.trainable(),
-                  project=param.project, resume=resume)
+                  project=param.project, resume=resume, program_key=program_key)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=err)
         return 2

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxest import cache
 from jaxest.core.types import PyTree
 from tuning.objectives import Batch, take
 
@@ -234,11 +235,35 @@ class _Progress:
 # --------------------------------------------------------------------------- fit
 # Module-level compiled functions with the objective / optimiser / projection as static
 # arguments: repeated fits of the same objective on data of the same shapes compile once.
-@functools.partial(jax.jit, static_argnums=(0,))
-def _value_and_grad(objective, theta, data, idx, mask):
+def _value_and_grad_of(objective, theta, data, idx, mask):
     loss, g = jax.value_and_grad(objective)(theta, take(data, idx))
     g = jax.tree_util.tree_map(lambda gi, m: jnp.where(m, gi, 0.0), g, mask)
     return loss, g, optax.tree.norm(g)
+
+
+_value_and_grad = jax.jit(_value_and_grad_of, static_argnums=(0,))
+
+
+def _stored_value_and_grad(objective, key: str, theta, data, idx, mask):
+    """The minibatch gradient as a program stored on disk (:func:`jaxest.cache.stored_program`,
+    keyed by ``key``, which must name everything ``objective`` holds as constants), or None
+    when no program folder is turned on. Same arguments and results as :func:`_value_and_grad`
+    (theta's leaves are passed flat through the stored program)."""
+    treedef = jax.tree_util.tree_structure(theta)
+
+    def flat(theta, data, idx, mask):
+        loss, g, norm = _value_and_grad_of(objective, theta, data, idx, mask)
+        return (loss, norm, *jax.tree_util.tree_leaves(g))
+
+    program = cache.stored_program(flat, (theta, data, idx, mask), key=f"tuning.fit {key}")
+    if program is None:
+        return None
+
+    def value_and_grad(theta, data, idx):
+        loss, norm, *g = program(theta, data, idx, mask)
+        return loss, jax.tree_util.tree_unflatten(treedef, g), norm
+
+    return value_and_grad
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
@@ -267,6 +292,7 @@ def fit(
     project: Callable[[PyTree], PyTree] | None = None,
     callback: Callable[[int, dict], bool | None] | None = None,
     resume: str | None = None,
+    program_key: str | None = None,
 ) -> FitResult:
     """Minimise ``objective(theta, batch)`` from ``theta0`` (see the module docstring).
 
@@ -275,7 +301,12 @@ def fit(
     project: applied to theta after every update (e.g. ``Parameterization.project``).
     callback(step, info) with info = {"train_loss", "val_loss" (or None), "lr", "grad_norm",
     "time"}; returning True stops the run. resume: a checkpoint path to continue from
-    (the same config, objective and data must be given).
+    (the same config, objective and data must be given). program_key: where the program
+    cache is turned on (:func:`jaxest.cache.enable_compilation_cache`, as the command line
+    does), the gradient is a stored program under this key, so that a later process does
+    not trace it again. The key must name every constant ``objective`` holds (its
+    configuration and any values it closed over); theta's structure and the data's
+    shapes are added to it.
     """
     opt = make_optimizer(config)
     sched = schedule(config)
@@ -295,6 +326,10 @@ def fit(
         return _loss(objective, theta, data)
 
     key = jax.random.PRNGKey(config.seed)
+    if program_key is not None:
+        stored = _stored_value_and_grad(objective, program_key, theta0, train,
+                                        jnp.asarray(minibatch_indices(key, 0, n_logs, bs)), mask)
+        value_and_grad = stored or value_and_grad
     theta, opt_state, best_theta = theta0, opt.init(theta0), theta0
     meta = {"step": 0, "train_loss": [], "val_step": [], "val_loss": [], "step_time": [],
             "best_loss": None, "best_step": 0, "bad_evals": 0}

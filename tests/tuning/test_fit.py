@@ -289,3 +289,38 @@ def test_without_validation_minibatch_losses_do_not_pick_the_result(small):
     full = fit(obj, param.init(), train, None, cfg._replace(batch_size=None, patience=None),
                **kw)
     assert full.best_loss == pytest.approx(min(np.min(full.train_loss), full.final_train_loss))
+
+
+def test_a_stored_gradient_program_gives_the_same_fit_and_is_traced_once(small, tmp_path,
+                                                                          monkeypatch):
+    """``fit(..., program_key=...)`` with the program cache on (what ``jaxest tune`` does):
+    the same path as the jit-compiled fit, bit for bit, and a later process (a fresh set of
+    loaded programs) runs it from the stored file without tracing the objective."""
+    from jaxest import cache
+
+    obj, param, train, _ = small
+    traced = []
+
+    def counting():  # a new function object each time, as in a new process: no jit reuse
+        def objective(theta, batch):
+            traced.append(1)
+            return obj(theta, batch)
+        return objective
+
+    cfg = FitConfig(steps=4, learning_rate=0.1, warmup_steps=1, batch_size=3, seed=5)
+    kw = dict(trainable=param.trainable(), project=param.project)
+    monkeypatch.setattr(cache, "_programs", None)
+    want = fit(counting(), param.init(), train, None, cfg, program_key="t", **kw)
+    counts = []
+    for _ in range(2):  # this process stores the program, the next one only loads it
+        monkeypatch.setattr(cache, "_programs", tmp_path / "programs")
+        monkeypatch.setattr(cache, "_loaded", {})
+        n = len(traced)
+        got = fit(counting(), param.init(), train, None, cfg, program_key="t", **kw)
+        counts.append(len(traced) - n)
+        for a, b in zip(jax.tree_util.tree_leaves((want.theta, want.final_theta)),
+                        jax.tree_util.tree_leaves((got.theta, got.final_theta))):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(want.train_loss, got.train_loss)
+    assert counts[0] > 0 and counts[1] == 0  # stored once, then loaded without tracing
+    assert len(list((tmp_path / "programs").glob("*.jaxprogram"))) == 1
