@@ -3,7 +3,10 @@ that the command line stores its programs there and finds them again in the next
 (``off`` is checked on :func:`jaxest.cache.cache_dir`, which the command line obeys). The
 first ``jaxest demo-core`` is also that command's run as typed (test_cli_as_typed.py)."""
 
+import os
 from pathlib import Path
+
+import pytest
 
 from jaxest import cache
 
@@ -99,6 +102,10 @@ def test_a_stored_program_is_traced_once_per_machine(monkeypatch, tmp_path):
     assert not list((tmp_path / "programs").glob(".tmp-*"))  # written whole, renamed
 
 
+@pytest.mark.skipif(
+    not os.environ.get("JAXEST_SLOW_TESTS"),
+    reason="~70 s of compilation (the simulator twice); set JAXEST_SLOW_TESTS=1. By default "
+    "the stored simulator runs in test_cli_as_typed's `jaxest demo`")
 def test_the_simulator_runs_from_its_stored_program(monkeypatch, tmp_path):
     """``simulate_scenario`` (what ``jaxest simulate`` and ``jaxest demo`` run) uses a
     stored program when the cache is on, with the numbers of the jit-compiled simulator."""
@@ -108,9 +115,9 @@ def test_the_simulator_runs_from_its_stored_program(monkeypatch, tmp_path):
     from jaxest.biped import simulate as sim
 
     monkeypatch.setattr(cache, "_programs", None)
-    want = sim.simulate_scenario("walk", 0, 0.4)  # as tests/tuning/test_biped.py
+    want = sim.simulate_scenario("walk", 0, 0.4)
     _fresh_store(monkeypatch, tmp_path / "programs")
-    got = sim.simulate_scenario("walk", 0, 0.4)  # as tests/tuning/test_biped.py
+    got = sim.simulate_scenario("walk", 0, 0.4)
     assert len(list((tmp_path / "programs").glob("*.jaxprogram"))) == 1
     assert isinstance(got, sim.SimLog)
     for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
