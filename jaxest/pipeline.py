@@ -245,7 +245,7 @@ _batch_prior = jax.jit(jax.vmap(E.initial_belief))
 def _stack_batch(steps_list, params_list, length: int):
     """Padded batch of Steps (B, length) on the host (numpy: the chunks are sliced from
     it), stacked params and the priors (B, ...)."""
-    batch = jax.device_get(core_data.stack_steps(list(steps_list), length=length)[0])
+    batch, _ = core_data.stack_steps_host(list(steps_list), length=length)
     params = jax.device_put(jax.tree_util.tree_map(lambda *a: np.stack(a), *params_list))
     return batch, params, _batch_prior(params, batch)
 

@@ -116,12 +116,10 @@ class PlaneGeometry(NamedTuple):
 def plane_geometry(robot: RobotParams, plane: Plane) -> PlaneGeometry:
     """The :class:`PlaneGeometry` of ``plane`` in the front plane's axes (eq. B.10, B.11,
     B.30, B.31, B.42-B.45, B.62-B.65; differentiable in the robot's parameters)."""
-    kin._check_plane(plane)
-    if plane == "V":
-        return PlaneGeometry(jnp.stack([-robot.b2, robot.b1, -robot.b1, robot.b2]),
-                             jnp.stack([robot.v, -robot.v]), jnp.asarray(robot.theta_V))
-    return PlaneGeometry(jnp.stack([-robot.l1, robot.l2, -robot.l1, robot.l2]),
-                         jnp.stack([robot.u, robot.u]), jnp.asarray(robot.theta_S))
+    h = kin.horizontal_index(plane)  # the in-plane horizontal components of the offsets
+    return PlaneGeometry(kin.contact_offsets(robot, plane)[:, h],
+                         jnp.stack(kin.sensor_offsets(robot, plane))[:, h],
+                         jnp.asarray(robot.theta(plane)))
 
 
 _POLAR = ("r_com", "dr_com", "ddr_com", "r_E", "dr_E", "r_F", "dr_F", "F_K", "F_L", "F_ext")

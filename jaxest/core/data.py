@@ -66,6 +66,14 @@ def stack_steps(logs: Sequence[Steps], length: int | None = None) -> tuple[Steps
     ``length`` pads to a fixed T (e.g. a bucket size) to avoid recompiling per batch.
     Works on the host (concrete arrays, not inside ``jit``).
     """
+    batch, lengths = stack_steps_host(logs, length)
+    # device_put, not jnp.asarray: the latter runs (and compiles) a program per leaf
+    return jax.device_put(batch), jax.device_put(lengths)
+
+
+def stack_steps_host(logs: Sequence[Steps], length: int | None = None
+                     ) -> tuple[Steps, np.ndarray]:
+    """:func:`stack_steps` as numpy arrays on the host (e.g. to slice chunks from)."""
     lengths = np.array([s.z.shape[0] for s in logs])
     T = int(lengths.max()) if length is None else int(length)
     if T < lengths.max():
@@ -78,9 +86,7 @@ def stack_steps(logs: Sequence[Steps], length: int | None = None) -> tuple[Steps
         return padded._replace(mask=padded.mask & (np.arange(T) < n)[:, None])
 
     padded = [pad(s) for s in logs]
-    # device_put, not jnp.asarray: the latter runs (and compiles) a program per leaf
-    return jax.device_put(jax.tree_util.tree_map(lambda *a: np.stack(a), *padded)), \
-        jax.device_put(lengths)
+    return jax.tree_util.tree_map(lambda *a: np.stack(a), *padded), lengths
 
 
 def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
