@@ -869,7 +869,15 @@ def _cdr_block(
     start: int,
 ) -> _Block:
     """Decode a batch of ROS 2 messages (sensor_msgs/msg/Imu, geometry_msgs WrenchStamped or
-    Wrench), mapped field for field onto the JSON fields."""
+    Wrench), mapped field for field onto the JSON fields: vectorised (:mod:`jaxest.cdr`), and
+    message by message with ``decode`` where a message falls outside its fixed layouts."""
+    from jaxest import cdr
+
+    fast = cdr.decode(schema_name, datas)
+    if fast is not None:
+        cols = {name: fast.fields[name] for name, _ in spec.fields}
+        valid = np.isfinite(np.concatenate(list(cols.values()), axis=1)).all(axis=1)
+        return _Block(t, cols, valid, None, None, None)
     rows = []
     for i, d in enumerate(datas):
         try:
@@ -1491,6 +1499,26 @@ def _mask_or_all(value: Any, T: int, what: str) -> np.ndarray:
     return m.astype(bool)
 
 
+def _recorded_stream(spec: _Spec, data: Mapping[str, Any]) -> _Stream | None:
+    """A sensor topic as recorded: ``data["t_ns"]`` (n,) and the topic's fields (n, k)."""
+    if "t_ns" not in data:
+        raise ValueError(f"write_log: sensors[{spec.topic!r}] has no 't_ns'")
+    t = np.asarray(data["t_ns"])
+    if t.shape[:1] == (0,):
+        return None
+    times = _times_ns(t, f"{spec.topic} t_ns")
+    n = times.shape[0]
+    arrays = []
+    for name, k in spec.fields:
+        if name not in data:
+            raise ValueError(f"write_log: sensors[{spec.topic!r}] has no {name!r}")
+        arrays.append(_field_array(data[name], n, k, f"{spec.topic} {name}", False))
+    schema = _schema_json(spec.schema, spec.fields, nullable=True)
+    return _json_stream(
+        spec.topic, spec.schema, schema, times, [n for n, _ in spec.fields], arrays, np.arange(n)
+    )
+
+
 def _sensor_stream(
     log_like: Any, spec: _Spec, t_ns: np.ndarray, T: int, group: Any = None
 ) -> _Stream | None:
@@ -1528,6 +1556,7 @@ def write_log(
     metadata: Mapping[str, Mapping[str, str]] | None = None,
     compression: str = "zstd",
     chunk_size: int = 1 << 20,
+    sensors: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> None:
     """Write a LOG_FORMAT.md input log (atomically) from aligned arrays.
 
@@ -1543,6 +1572,11 @@ def write_log(
     * optional ``imu_t_ns``/``ft_right_t_ns``/``ft_left_t_ns`` (T,) int ns and ``truth.t_ns``:
       the sample time to write for step k (default the plan time; it should lie in
       [t_ns[k], t_ns[k+1]) to align back onto step k).
+
+    ``sensors`` gives sensor topics as recorded instead: ``{"/imu": {"t_ns": (n,) int ns,
+    "orientation": (n, 4), ...}, "/ft/right": {...}}``, each with its own sample times and
+    count (several samples per plan step, none before the first); a topic given there replaces
+    the aligned ``imu_*``/``ft_*`` arrays of ``log_like``.
 
     Non-finite sensor values are written as ``null``. Metadata: ``jaxest.robot`` from ``robot``
     (default ``log_like.robot`` or LOLA table F.1, values as decimal strings), ``jaxest.log``
@@ -1585,15 +1619,20 @@ def write_log(
             switch,
         )
     ]
-    imu = _sensor_stream(log_like, _SPECS["/imu"], t_ns, T)
-    if imu is None:
-        raise ValueError(
-            "write_log: /imu is required (imu_orientation, imu_angular_velocity, "
-            "imu_linear_acceleration; imu_mask with at least one True)"
-        )
-    streams.append(imu)
-    for topic in ("/ft/right", "/ft/left"):
-        s = _sensor_stream(log_like, _SPECS[topic], t_ns, T)
+    sensors = dict(sensors or {})
+    unknown = set(sensors) - {"/imu", "/ft/right", "/ft/left"}
+    if unknown:
+        raise ValueError(f"write_log: sensors: unknown topics {sorted(unknown)}")
+    for topic in ("/imu", "/ft/right", "/ft/left"):
+        if topic in sensors:
+            s = _recorded_stream(_SPECS[topic], sensors[topic])
+        else:
+            s = _sensor_stream(log_like, _SPECS[topic], t_ns, T)
+        if s is None and topic == "/imu":
+            raise ValueError(
+                "write_log: /imu is required (imu_orientation, imu_angular_velocity, "
+                "imu_linear_acceleration; imu_mask with at least one True)"
+            )
         if s is not None:
             streams.append(s)
     truth = _get(log_like, "truth", None)

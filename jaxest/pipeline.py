@@ -405,25 +405,27 @@ def truth_errors(est: LogEstimate, steps: Steps | None, log: io.Log) -> Errors |
                   {k: v["reference_rmse"] for k, v in table.items()}, table)
 
 
-def write_outputs(
-    path: str | Path, log: io.Log, est: LogEstimate, metadata: dict | None = None,
-    config: E.EstimatorConfig | None = None,
-) -> None:
-    """Write ``/estimate`` per LOG_FORMAT.md (plus ``/filter_health`` with the per-step
-    health flags and, if smoothed, ``/smoothed``), atomically; with the estimator's extension
-    states, ``/external_force`` (``force`` (3,) in I [N]) and ``/terrain`` (``ground`` (2,):
-    the right and left foot's ground height in I [m]). ``config``: the estimator that made
-    ``est`` (where its extension states are); None: the default estimator's layout for 16
-    states, the thesis's force extension for 14. Metadata: ``jaxest.estimate`` (the source
-    log, plus ``metadata``'s string entries) and ``jaxest.health`` (:func:`health_metadata`).
-    A non-finite estimate is written as null and always comes with ``jaxest.health`` status
-    "diverged"."""
+def output_topics(t_ns: np.ndarray, est: LogEstimate,
+                  config: E.EstimatorConfig | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """The topics an output file holds, as ``{topic: {"t_ns": (T,), field: (T, k)}}``:
+    ``/estimate`` per LOG_FORMAT.md, ``/filter_health`` (the per-step health flags) and, if
+    smoothed, ``/smoothed``; with the estimator's extension states, ``/external_force``
+    (``force`` (3,) in I [N]) and ``/terrain`` (``ground`` (2,): the right and left foot's
+    ground height in I [m]). ``config``: the estimator that made ``est`` (where its extension
+    states are); None: the default estimator's layout for 16 states, the thesis's force
+    extension for 14."""
+    t_ns = np.asarray(t_ns, np.int64)
     health = {}
     if est.health is not None:
         health = {"health_flags": est.health.astype(np.int64), "nis_window_ratio": est.nis_ratio}
-    extra = {
+    out = {
+        "/estimate": {
+            "t_ns": t_ns, "x_V": est.mean[:, :6], "x_S": est.mean[:, 6:12],
+            "P_V_diag": est.P_diag[:, :6], "P_S_diag": est.P_diag[:, 6:12],
+            "com_position": est.com_position, "com_velocity": est.com_velocity,
+        },
         "/filter_health": {
-            "log_likelihood": est.log_likelihood, "nis": est.nis,
+            "t_ns": t_ns, "log_likelihood": est.log_likelihood, "nis": est.nis,
             "newton_iterations": est.iterations.astype(np.float64),
             "converged": est.converged.astype(np.float64),
             "reset": est.reset.astype(np.float64),
@@ -431,8 +433,8 @@ def write_outputs(
         },
     }
     if est.smoothed_mean is not None:
-        extra["/smoothed"] = {
-            "x_V": est.smoothed_mean[:, :6], "x_S": est.smoothed_mean[:, 6:12],
+        out["/smoothed"] = {
+            "t_ns": t_ns, "x_V": est.smoothed_mean[:, :6], "x_S": est.smoothed_mean[:, 6:12],
             "P_V_diag": est.smoothed_P_diag[:, :6], "P_S_diag": est.smoothed_P_diag[:, 6:12],
         }
     n = est.mean.shape[1]
@@ -443,14 +445,28 @@ def write_outputs(
         raise ValueError(f"the estimate has {n} states, the estimator {config.n}")
     if config.force_index is not None:
         i = config.force_index
-        extra["/external_force"] = {"force": np.stack(
+        out["/external_force"] = {"t_ns": t_ns, "force": np.stack(
             [est.mean[:, i + 1], est.mean[:, i], np.zeros(est.mean.shape[0])], axis=1)}
     if config.ground_index is not None:
         i = config.ground_index
-        extra["/terrain"] = {"ground": est.mean[:, i:i + 2]}
+        out["/terrain"] = {"t_ns": t_ns, "ground": est.mean[:, i:i + 2]}
+    return out
+
+
+def write_outputs(
+    path: str | Path, log: io.Log, est: LogEstimate, metadata: dict | None = None,
+    config: E.EstimatorConfig | None = None,
+) -> None:
+    """Write the topics of :func:`output_topics` atomically. Metadata: ``jaxest.estimate``
+    (the source log, plus ``metadata``'s string entries) and ``jaxest.health``
+    (:func:`health_metadata`). A non-finite estimate is written as null and always comes with
+    ``jaxest.health`` status "diverged"."""
+    topics = output_topics(log.t_ns, est, config)
+    e = topics.pop("/estimate")
+    extra = {k: {f: v for f, v in d.items() if f != "t_ns"} for k, d in topics.items()}
     io.write_estimate(
-        str(path), log.t_ns, est.mean[:, :6], est.mean[:, 6:12], est.P_diag[:, :6],
-        est.P_diag[:, 6:12], est.com_position, est.com_velocity, extra_topics=extra,
+        str(path), log.t_ns, e["x_V"], e["x_S"], e["P_V_diag"], e["P_S_diag"],
+        e["com_position"], e["com_velocity"], extra_topics=extra,
         metadata={"jaxest.estimate": {"source_log": str(log.path), **(metadata or {})},
                   **health_metadata(est, log)},
     )
@@ -502,3 +518,73 @@ def read_topics(path: str | Path, topics: Sequence[str]) -> dict:
         fields = {k: np.asarray([r[k] for r in rows[t]], dtype=np.float64) for k in rows[t][0]}
         out[t] = {"t_ns": np.asarray(times[t], dtype=np.int64), **fields}
     return out
+
+
+class Filtered(NamedTuple):
+    """What :func:`filter_log` returns: the log read, its estimate, the estimator run."""
+
+    log: io.Log
+    estimate: LogEstimate
+    config: E.EstimatorConfig
+
+    def frame(self):
+        """The estimate as a pandas DataFrame (:mod:`jaxest.tables`' columns)."""
+        from jaxest import tables
+
+        return tables.estimate_frame(self.log.t_ns, self.estimate, self.config)
+
+
+def filter_log(
+    path: str | Path,
+    out: str | Path | None = None,
+    *,
+    estimator: str | E.EstimatorConfig | None = None,
+    params: str | Path | dict | None = None,
+    preset: str | None = None,
+    smooth: bool = False,
+    chunk: int = 2048,
+    compilation_cache: bool = True,
+    **settings,
+) -> Filtered:
+    """Filter one log file in one call, as ``jaxest filter LOG -o OUT`` does.
+
+    ``estimator``: "robust" (the default), "thesis" or an :class:`EstimatorConfig`; None takes
+    the tuned file's own configuration if ``params`` is given, else robust. ``settings``
+    replace single fields of it (``model="KMS"``, ``meas="FULL"``, ``imu_notch=...``).
+    ``params``: a tuned-parameter file of ``jaxest tune`` (path or its dict). ``preset``:
+    "SIM" or "REAL" (default: the log's source). With ``out``, also writes the estimate file
+    (:func:`write_outputs`). ``compilation_cache``: turn on jaxest's compilation cache and
+    stored programs (:func:`jaxest.cache.enable_compilation_cache`, as every command does)
+    unless a cache folder is already set, so that a later call, in this process or the next,
+    does not compile again. Raises :class:`jaxest.io.LogFormatError` for a refused log and
+    ``ValueError`` for a bad parameter file or setting.
+    """
+    import dataclasses
+
+    from jaxest import batch
+
+    if compilation_cache and cache.programs_dir() is None and not jax.config.jax_compilation_cache_dir:
+        cache.enable_compilation_cache()
+
+    tuned = load_params(params) if isinstance(params, (str, Path)) else params
+    batch.check_tuned(tuned, str(params))
+    if isinstance(estimator, E.EstimatorConfig):
+        config = estimator
+    elif estimator is not None:
+        if estimator not in E.ESTIMATORS:
+            raise ValueError(f"estimator must be one of {sorted(E.ESTIMATORS)}, got {estimator!r}")
+        config = E.ESTIMATORS[estimator]
+    elif tuned and tuned.get("config") is not None:
+        config = E.config_from_dict(tuned["config"])
+    else:
+        config = E.ESTIMATORS["robust"]
+    config = dataclasses.replace(config, **settings)
+    log = io.read_log(path, require_ft=config.model == "KMS")
+    source = source_preset(log, preset)
+    steps = steps_from_log(log, config)
+    est = estimate_steps([steps], [params_from_log(log, source, config, tuned)],
+                         noise_for(source, config, tuned), config, chunk=chunk,
+                         smooth=smooth)[0]
+    if out is not None:
+        write_outputs(out, log, est, config=config)
+    return Filtered(log, est, config)
