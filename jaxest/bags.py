@@ -58,7 +58,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from jaxest import cdr, io
+from jaxest import cdr, io, rotations
 
 __all__ = ["BagMap", "ConvertReport", "MapError", "convert", "plan_table", "read_map",
            "read_robot"]
@@ -244,28 +244,6 @@ def read_robot(path: str | os.PathLike) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------------------------------------
-# Rotations (numpy; quaternions (x, y, z, w))
-# ----------------------------------------------------------------------------------------------
-def _rotation_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products of (n, 4) and (4,) quaternions (x, y, z, w)."""
-    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bx, by, bz, bw = b
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
-
-
-# ----------------------------------------------------------------------------------------------
 # Reading the bag
 # ----------------------------------------------------------------------------------------------
 class _Raw(NamedTuple):
@@ -440,10 +418,10 @@ def _imu_arrays(bag: str, m: ImuMap, raw: _Raw) -> dict[str, np.ndarray]:
                                 "[0] = -1); the estimator needs the IMU's own tilt estimate",
                                 m.topic, i, int(raw.receive_ns[i]), "orientation")
     t, order = _sample_times(bag, m.topic, raw, m.time)
-    R = _rotation_matrix(m.rotation)
-    conj = m.rotation * np.array([-1.0, -1.0, -1.0, 1.0])
+    R = rotations.matrix(m.rotation)
+    conj = rotations.conjugate(m.rotation)
     return {"t_ns": t,
-            "orientation": _quat_mul(dec.fields["orientation"][order], conj),
+            "orientation": rotations.multiply(dec.fields["orientation"][order], conj),
             "angular_velocity": dec.fields["angular_velocity"][order] @ R.T,
             "linear_acceleration": dec.fields["linear_acceleration"][order] @ R.T}
 
@@ -452,7 +430,7 @@ def _wrench_arrays(bag: str, m: WrenchMap, raw: _Raw) -> dict[str, np.ndarray]:
     dec = raw.decoded
     _check_frames(bag, m.topic, raw, m.frame, raw.receive_ns)
     t, order = _sample_times(bag, m.topic, raw, m.time)
-    R = m.sign * _rotation_matrix(m.rotation)
+    R = m.sign * rotations.matrix(m.rotation)
     force = dec.fields["force"][order] @ R.T
     torque = dec.fields["torque"][order] @ R.T + np.cross(m.offset, force)
     return {"t_ns": t, "force": force, "torque": torque}
@@ -667,15 +645,15 @@ def write_bag(log_path: str | os.PathLike, bag_path: str | os.PathLike, *,
     t, objs = msgs["/plan"]
     streams.append((t, [store.serialize_cdr(store.types[PLAN_TYPE](o.decode()), PLAN_TYPE)
                         for o in objs], BAG_TOPICS["/plan"], PLAN_TYPE))
-    Rm = _rotation_matrix(np.asarray(imu_rotation, np.float64))
+    Rm = rotations.matrix(np.asarray(imu_rotation, np.float64))
     t, objs = msgs["/imu"]
-    fields = {"orientation": _quat_mul(_floats(objs, "orientation", 4),
+    fields = {"orientation": rotations.multiply(_floats(objs, "orientation", 4),
                                        np.asarray(imu_rotation, np.float64)),
               "angular_velocity": _floats(objs, "angular_velocity", 3) @ Rm,
               "linear_acceleration": _floats(objs, "linear_acceleration", 3) @ Rm}
     streams.append((t + latency_ns, cdr.encode(IMU_TYPE, fields, t, BAG_FRAMES["/imu"]),
                     BAG_TOPICS["/imu"], IMU_TYPE))
-    Rf = _rotation_matrix(np.asarray(ft_rotation, np.float64))
+    Rf = rotations.matrix(np.asarray(ft_rotation, np.float64))
     off = np.asarray(ft_offset, np.float64)
     for topic in ("/ft/right", "/ft/left"):
         if topic not in msgs:

@@ -1450,16 +1450,11 @@ def _write_mcap(
     compression: str,
     chunk_size: int,
 ) -> None:
-    """Write streams interleaved in log_time order (ties: stream order) atomically."""
-    from mcap.writer import CompressionType, Writer
+    """Write streams interleaved in log_time order (ties: stream order) atomically
+    (:mod:`jaxest.mcap_writer`)."""
+    from jaxest import mcap_writer
 
-    comp = {
-        "zstd": CompressionType.ZSTD,
-        "lz4": CompressionType.LZ4,
-        "none": CompressionType.NONE,
-        "": CompressionType.NONE,
-    }
-    if compression not in comp:
+    if compression not in ("zstd", "lz4", "none", ""):
         raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
     for s in streams:
         if s.t_ns.size and ((np.diff(s.t_ns) <= 0).any() or s.t_ns.min() < 0):
@@ -1469,23 +1464,22 @@ def _write_mcap(
         [np.full(s.t_ns.shape[0], j, dtype=np.int64) for j, s in enumerate(streams)]
     )
     order = np.lexsort((which, times))
+    schemas: list[tuple[str, str, bytes]] = []
+    schema_of: dict[tuple[str, bytes], int] = {}
+    channels = []
+    for s in streams:
+        key = (s.schema, s.schema_data)
+        if key not in schema_of:
+            schema_of[key] = len(schemas)
+            schemas.append((s.schema, "jsonschema", s.schema_data))
+        channels.append((schema_of[key], s.topic, "json"))
+    gens = [s.payloads for s in streams]
+    messages = ((j, tn, next(gens[j]))
+                for j, tn in zip(which[order].tolist(), times[order].tolist(), strict=True))
+    meta = {name: {str(k): str(v) for k, v in data.items()} for name, data in metadata.items()}
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        w = Writer(f, compression=comp[compression], chunk_size=chunk_size)
-        w.start(profile="", library="jaxest.io")
-        cids = []
-        schema_ids: dict[tuple[str, bytes], int] = {}
-        for s in streams:
-            key = (s.schema, s.schema_data)
-            if key not in schema_ids:
-                schema_ids[key] = w.register_schema(s.schema, "jsonschema", s.schema_data)
-            cids.append(w.register_channel(s.topic, "json", schema_ids[key]))
-        for name, data in metadata.items():
-            w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
-        gens = [s.payloads for s in streams]
-        add = w.add_message
-        for j, tn in zip(which[order].tolist(), times[order].tolist(), strict=True):
-            add(cids[j], tn, next(gens[j]), tn)
-        w.finish()
+        mcap_writer.write(f, schemas, channels, messages, meta, compression=compression,
+                          chunk_size=chunk_size, library="jaxest.io")
         f.flush()
         os.fsync(f.fileno())
 
@@ -1711,6 +1705,7 @@ def write_estimate(
     metadata: Mapping[str, Mapping[str, str]] | None = None,
     *,
     compression: str = "zstd",
+    message_topics: Mapping[str, Any] | None = None,
 ) -> None:
     """Write the ``jaxest filter`` output (atomically): one ``/estimate`` message a step.
 
@@ -1727,6 +1722,9 @@ def write_estimate(
             Non-finite floats are written as ``null``.
         metadata: optional ``{record name: {key: value}}`` metadata records (values as str).
         compression: chunk compression, "zstd" (default), "lz4" or "none".
+        message_topics: optional topics of ready-made JSON objects on their own times,
+            ``{topic: (schema name, jsonschema bytes, t_ns (n,), iterable of n dicts)}``
+            (e.g. :func:`jaxest.foxglove.topics`).
 
     Raises:
         ValueError: wrong shapes or times; nothing is written then.
@@ -1757,6 +1755,10 @@ def write_estimate(
         if topic == "/estimate" or not isinstance(topic, str) or not topic:
             raise ValueError(f"extra topic name {topic!r} is not allowed")
         streams.append(_extra_stream(topic, spec, t_ns))
+    for topic, (schema, schema_data, times, objs) in (message_topics or {}).items():
+        times = np.asarray(times, np.int64)
+        if times.size:
+            streams.append(_Stream(topic, schema, schema_data, times, map(_dumps, objs)))
     _write_mcap(
         os.fspath(path),
         streams,

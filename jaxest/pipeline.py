@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxest import cache, io
+from jaxest import cache, foxglove, io
 from jaxest.biped import estimator as E
 from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
@@ -455,9 +455,10 @@ def output_topics(t_ns: np.ndarray, est: LogEstimate,
 
 def write_outputs(
     path: str | Path, log: io.Log, est: LogEstimate, metadata: dict | None = None,
-    config: E.EstimatorConfig | None = None,
+    config: E.EstimatorConfig | None = None, foxglove_hz: float = foxglove.RATE_HZ,
 ) -> None:
-    """Write the topics of :func:`output_topics` atomically. Metadata: ``jaxest.estimate``
+    """Write the topics of :func:`output_topics` atomically, and Foxglove's frames and COM
+    pose at ``foxglove_hz`` (:mod:`jaxest.foxglove`; 0: none). Metadata: ``jaxest.estimate``
     (the source log, plus ``metadata``'s string entries) and ``jaxest.health``
     (:func:`health_metadata`). A non-finite estimate is written as null and always comes with
     ``jaxest.health`` status "diverged"."""
@@ -469,6 +470,7 @@ def write_outputs(
         e["com_position"], e["com_velocity"], extra_topics=extra,
         metadata={"jaxest.estimate": {"source_log": str(log.path), **(metadata or {})},
                   **health_metadata(est, log)},
+        message_topics=foxglove.topics(log, e["x_V"], e["x_S"], e["com_position"], foxglove_hz),
     )
 
 
