@@ -31,17 +31,26 @@ the others, and an interrupted run resumes where it stopped.
   records steps) and carries the same fingerprint; otherwise it is filtered again. So a rerun
   after an interruption redoes only what is missing, a changed setting or input redoes what it
   affects, and ``overwrite=True`` redoes everything.
+* **Stopping.** A :class:`Stop` passed to :func:`run_batch` asks it, from another thread, to
+  stop: it raises :class:`KeyboardInterrupt` at the next safe point (before a log is read,
+  before and after every time chunk, before an output or the report is written), so the
+  outputs written so far are complete and a rerun resumes. A thread that cannot reach a safe
+  point soon (inside one long XLA compilation or computation) can be abandoned by ending the
+  process, after :meth:`Stop.remove_temporaries` has removed the temporary file of an output
+  being written (the command line's Ctrl-C, :mod:`jaxest.cli`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import os
+import threading
 import time
 from pathlib import Path
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 
@@ -81,6 +90,19 @@ class Settings(NamedTuple):
     health: H.HealthConfig = H.HealthConfig()
     chunk: int = 2048  # not in the fingerprint
     batch_size: int = 8  # not in the fingerprint
+    export: str | None = None  # "csv" | "parquet": a table beside each output (not in it)
+
+
+def table_path(target: Path, fmt: str) -> Path:
+    """Where ``--export FMT`` writes the table of the output ``target``: beside it, with the
+    format's suffix (``est.mcap`` -> ``est.csv``)."""
+    return Path(target).with_suffix("." + fmt)
+
+
+def _export(target: Path, fmt: str, frame_of) -> None:
+    from jaxest import tables
+
+    tables.export(frame_of(), table_path(target, fmt), fmt)
 
 
 def settings_fingerprint(settings: Settings) -> str:
@@ -185,6 +207,66 @@ def output_state(target: Path, fingerprint: dict[str, str]) -> tuple[bool, str]:
     return True, meta.get("jaxest.health", {}).get("status", "")
 
 
+class Stop:
+    """A request to stop a running :func:`run_batch`, made from another thread (``set``).
+
+    The batch checks it at its safe points and raises :class:`KeyboardInterrupt` there. It
+    also knows which files the batch is writing at the moment (:meth:`writing`), so that a
+    process that cannot wait for the batch to reach a safe point can remove their temporary
+    files (:meth:`remove_temporaries`) before it ends.
+    """
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self._writing: dict[Path, float] = {}  # file being written -> time.time() it began
+
+    def set(self) -> None:
+        """Ask the batch to stop at its next safe point."""
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def check(self) -> None:
+        """A safe point: raises :class:`KeyboardInterrupt` once :meth:`set` was called."""
+        if self._event.is_set():
+            raise KeyboardInterrupt("the batch was asked to stop")
+
+    @contextlib.contextmanager
+    def writing(self, path: str | os.PathLike) -> Iterator[None]:
+        """Around the (atomic) write of ``path``: a safe point first, then ``path`` is
+        registered as being written until the block ends."""
+        self.check()
+        path = Path(path)
+        with self._lock:
+            self._writing[path] = time.time()
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._writing.pop(path, None)
+
+    def remove_temporaries(self) -> list[Path]:
+        """Remove the temporary files of the writes in progress and return them: the files
+        :func:`jaxest.io.atomic_path` creates next to each file being written
+        (``.<name>.<random>.tmp``) that were modified since its write began. For a process
+        about to end without waiting for those writes (their outputs never appear; a rerun
+        writes them)."""
+        with self._lock:
+            writing = dict(self._writing)
+        removed = []
+        for path, since in writing.items():
+            for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+                try:
+                    if tmp.stat().st_mtime >= since - 2.0:  # not another run's leftover
+                        tmp.unlink()
+                        removed.append(tmp)
+                except FileNotFoundError:  # renamed into place or removed meanwhile
+                    pass
+        return removed
+
+
 def run_batch(
     logs: Sequence[str | os.PathLike],
     out: str | os.PathLike,
@@ -196,19 +278,27 @@ def run_batch(
     warn: Callable[[str], None] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     on_outcome: Callable[[Outcome], None] | None = None,
+    error: Callable[[str], None] | None = None,
+    stop: Stop | None = None,
 ) -> list[Outcome]:
     """Filter ``logs`` into ``out`` (see the module docstring) and return one
-    :class:`Outcome` per log, in input order. ``echo`` gets one line per log as it finishes,
-    ``warn`` the reader's warnings, ``progress(what, done, total)`` chunk progress (``what``
+    :class:`Outcome` per log, in input order. ``echo`` gets one line per log as it finishes
+    (and the lines under it), except that a refused or failed log's line goes to ``error``
+    (default ``warn``); ``warn`` gets the reader's warnings (default ``echo``; the command
+    line sends both to stderr), ``progress(what, done, total)`` chunk progress (``what``
     says when the filter program is being built: the first batch compiles it, or loads it
     from the compilation cache), ``on_outcome`` each log's :class:`Outcome`. With
     ``report``, a JSON report of every outcome so far is written (atomically) after every
-    batch, so it is current even when the run is interrupted.
+    batch, so it is current even when the run is interrupted. ``stop``: see :class:`Stop`.
 
     Raises:
         ValueError: outputs that would collide or replace inputs (before anything runs).
+        KeyboardInterrupt: ``stop`` was set (raised at the next safe point; every output
+            written is complete).
     """
     warn = warn or echo
+    error = error or warn
+    stop = stop or Stop()
     pairs = plan_outputs(logs, out)
     fp_settings = settings_fingerprint(settings)
     outcomes: dict[Path, Outcome] = {}
@@ -217,7 +307,7 @@ def run_batch(
 
     def finish(o: Outcome, log: Path, more: Sequence[str] = ()) -> None:
         outcomes[log] = o
-        echo(_line(o))
+        (error if o.status in ("refused", "failed") else echo)(_line(o))
         if on_outcome is not None:
             on_outcome(o)
         for line in more:
@@ -234,6 +324,15 @@ def run_batch(
             continue
         if not overwrite:
             fresh, health = output_state(target, fp)
+            if fresh and settings.export and not table_path(target, settings.export).exists():
+                try:  # the table of an output an earlier run wrote without it
+                    from jaxest import tables
+
+                    with stop.writing(table_path(target, settings.export)):
+                        _export(target, settings.export, lambda: tables.load_estimate(target))
+                except (OSError, ValueError) as exc:
+                    fresh = False  # filter it again
+                    warn(f"warning: {target}: no table from the existing output ({exc})")
             if fresh:
                 finish(Outcome(str(log), str(target), "up to date",
                                "output complete, same input and settings", health, 0), log)
@@ -248,12 +347,14 @@ def run_batch(
         if not group:
             return
         _filter_group(group, source, settings, pad_to=pad_to, progress=progress, finish=finish,
-                      first=not built)
+                      first=not built, stop=stop)
         built.append(True)
         if report is not None:
-            write_report(report, pairs, outcomes, settings, started)
+            with stop.writing(report):
+                write_report(report, pairs, outcomes, settings, started)
 
     while todo:
+        stop.check()
         log, target, fp = todo.pop(0)
         try:
             lg = io.read_log(log, require_ft=model_kms)
@@ -284,16 +385,19 @@ def run_batch(
     for source in list(pending):
         flush(source)
     if report is not None:
-        write_report(report, pairs, outcomes, settings, started)
+        with stop.writing(report):
+            write_report(report, pairs, outcomes, settings, started)
     return [outcomes[log] for log, _t in pairs]
 
 
 def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int | None,
-                  progress, finish, first: bool = False) -> None:
+                  progress, finish, first: bool = False, stop: Stop | None = None) -> None:
     """Filter one batch of prepared logs of one preset and write each output. ``pad_to``: pad
     a shorter batch with copies of its last log (their results are dropped), so that every
     batch of a long run reuses one compiled program; ``first``: the run's first batch,
-    whose first chunk builds that program."""
+    whose first chunk builds that program; ``stop``: checked before and after every chunk
+    and before every write."""
+    stop = stop or Stop()
     noise = pipeline.noise_for(source, settings.config, settings.tuned)
     steps = [g[3] for g in group]
     params = [g[4] for g in group]
@@ -301,6 +405,7 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
     steps_b, params_b = steps + steps[-1:] * pad, params + params[-1:] * pad
 
     def report_progress(d: int, n: int) -> None:
+        stop.check()  # estimate_steps calls it before the first chunk and after each one
         if progress is None:
             return
         what = f"filtering {len(group)} log(s), preset {source}"
@@ -322,7 +427,8 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
                    log)
             return
         for g in group:  # find the log that fails: one at a time
-            _filter_group([g], source, settings, pad_to=pad_to, progress=progress, finish=finish)
+            _filter_group([g], source, settings, pad_to=pad_to, progress=progress, finish=finish,
+                          stop=stop)
         return
     for (log, target, lg, st, _pr, fp), est in zip(group, ests):
         meta = {**fp, "steps": str(len(est.mean)), "format": FORMAT}
@@ -331,7 +437,14 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
             meta["imu_notch"] = notches
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
-            pipeline.write_outputs(target, lg, est, metadata=meta, config=settings.config)
+            with stop.writing(target):
+                pipeline.write_outputs(target, lg, est, metadata=meta, config=settings.config)
+            if settings.export:
+                from jaxest import tables
+
+                with stop.writing(table_path(target, settings.export)):
+                    _export(target, settings.export,
+                            lambda: tables.estimate_frame(lg.t_ns, est, settings.config))
         except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
             finish(Outcome(str(log), str(target), "failed",
                            f"{target}: cannot write the output ({type(exc).__name__}: {exc})",

@@ -11,29 +11,98 @@ Exit codes (stable, for scripts; where several apply, the highest of 4, 3, 1 win
   4  one or more logs failed for another reason (an error while filtering or writing: a full
      disk, memory, a bug); the others were done;
   130  interrupted (Ctrl-C); the outputs written so far are complete, a rerun resumes.
+
+Output: results (tables, summaries, "written" lines) go to stdout; every error, refusal and
+warning goes to stderr, and the warnings (and errors) also to Python's logging, logger
+"jaxest" (which has only a NullHandler unless the application configures logging).
+
+Ctrl-C during ``jaxest filter``: the batch runs in a worker thread while the main thread
+waits for it, so that SIGINT is handled at once even while the worker is inside a long XLA
+compilation or computation. The worker is asked to stop (:class:`jaxest.batch.Stop`) and
+does so at its next safe point; after at most :data:`STOP_GRACE_S` (a worker still inside
+XLA is abandoned; a second Ctrl-C ends the wait early) the temporary file of any output
+being written is removed and the process ends with ``os._exit(130)``, without the
+interpreter's shutdown (which aborts the process while XLA's threads are busy). Outputs
+already written are complete: they are renamed into place whole.
 """
 
 from __future__ import annotations
 
+import functools
+import logging
+import os
+import sys
 import threading
 import time
 from enum import Enum
 from pathlib import Path
-from typing import List, Optional
+from typing import Callable, List, Optional, TypeVar
 
 import numpy as np
 import typer
+
+EXIT_CODES_HELP = """\
+Exit codes (where several apply, the highest of 4, 3, 1 wins):
+  0    success
+  1    a result failed its own check (a filter that diverged, a simulator
+       solve that did not converge); the outputs were written and say so
+  2    bad usage (unknown option, bad value, outputs that would collide or
+       replace inputs)
+  3    one or more input files were refused; the others were done
+  4    one or more logs failed for another reason (filtering, writing);
+       the others were done
+  130  interrupted (Ctrl-C); the outputs written so far are complete, a
+       rerun resumes
+
+Results go to stdout; errors, refusals and warnings to stderr."""
+"""The end of ``jaxest --help``: the module docstring's exit codes, short."""
 
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     help="Differentiable, batched EKF state estimation for biped robot logs (JAX, float64).",
+    epilog=EXIT_CODES_HELP,
 )
 
 EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 3
 EXIT_FAILED = 4
 EXIT_INTERRUPTED = 130
+
+STOP_GRACE_S = 1.0
+"""After Ctrl-C, how long [s] ``jaxest filter`` waits for its batch to stop at a safe point
+before it ends the process (module docstring)."""
+
+INTERRUPTED_MESSAGE = ("interrupted: the outputs written so far are complete; rerun the same "
+                       "command to resume")
+
+logger = logging.getLogger("jaxest")
+
+
+def _warn(text: str) -> None:
+    """A warning: on stderr, and to the "jaxest" logger."""
+    typer.echo(text, err=True)
+    logger.warning(text.removeprefix("warning: "))
+
+
+def _error(text: str) -> None:
+    """An error or refusal that does not end the command by itself: on stderr, and to the
+    "jaxest" logger."""
+    typer.echo(text, err=True)
+    logger.error(text.removeprefix("error: "))
+
+
+def _version(value: bool) -> None:
+    if not value:
+        return
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("jaxest")
+    except PackageNotFoundError:  # a source tree that is not installed
+        from jaxest import __version__ as v
+    typer.echo(v)
+    raise typer.Exit()
 
 
 class ModelChoice(str, Enum):
@@ -80,8 +149,28 @@ class PresetChoice(str, Enum):
     REAL = "REAL"
 
 
+class ObjectiveChoice(str, Enum):  # tuning.cli.OBJECTIVES
+    nll = "nll"
+    nll_all = "nll_all"
+    truth = "truth"
+    rate = "rate"
+
+
+class ExportChoice(str, Enum):  # jaxest.tables.EXPORT_FORMATS
+    csv = "csv"
+    parquet = "parquet"
+
+
+class KindChoice(str, Enum):  # tuning.params.biped_parameterization's kinds
+    diag = "diag"
+    cholesky = "cholesky"
+
+
 @app.callback()
-def _main() -> None:
+def _main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print jaxest's version and exit."),
+) -> None:
     """jaxest: filter, smooth and tune state estimators on robot logs."""
     _enable_compilation_cache()
 
@@ -95,17 +184,98 @@ def _enable_compilation_cache() -> None:
     try:
         enable_compilation_cache()
     except OSError as exc:  # an unwritable folder costs speed, not the run
-        typer.echo(f"warning: no compilation cache ({exc}); set JAXEST_CACHE_DIR to a "
-                   "writable folder, or to 'off'", err=True)
+        _warn(f"warning: no compilation cache ({exc}); set JAXEST_CACHE_DIR to a writable "
+              "folder, or to 'off'")
 
 
 def _progress():
     from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
                                TimeRemainingColumn)
 
+    # on a terminal the display prints stdout's lines above itself, and stderr's only where
+    # they reach that terminal anyway: a redirected stderr (2>file) keeps its lines
     return Progress(TextColumn("{task.description}"), BarColumn(),
                     TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), transient=True)
+                    TimeRemainingColumn(), transient=True,
+                    redirect_stderr=_stderr_on_the_same_terminal())
+
+
+def _stderr_on_the_same_terminal() -> bool:
+    try:
+        return os.isatty(1) and os.isatty(2) and os.ttyname(1) == os.ttyname(2)
+    except OSError:
+        return False
+
+
+def _ctrl_c_exits_130(command):
+    """A command whose Ctrl-C outside :func:`_interruptible` (while it starts: imports,
+    reading its options' files) ends it with the message and exit code 130, not click's
+    "Aborted!" and 1."""
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except KeyboardInterrupt:
+            typer.echo(INTERRUPTED_MESSAGE, err=True)
+            raise typer.Exit(EXIT_INTERRUPTED)
+
+    return run
+
+
+T = TypeVar("T")
+
+
+def _interruptible(work: Callable[[], T], stop, on_interrupt: Callable[[], None]) -> T:
+    """``work()`` in a worker thread, the main thread waiting for it and taking Ctrl-C.
+
+    Returns what ``work`` returns and raises what it raises (a KeyboardInterrupt raised
+    inside ``work`` too). On Ctrl-C (SIGINT: KeyboardInterrupt in the main thread; a shell's
+    background job ignores SIGINT, and then so does this) it sets ``stop`` (a
+    :class:`jaxest.batch.Stop`) and waits up to :data:`STOP_GRACE_S` for the worker to stop
+    at a safe point (a second Ctrl-C ends the wait); then ``stop``'s temporary files are
+    removed (a worker still inside XLA is abandoned with its write), ``on_interrupt()`` runs
+    (the progress display, the message) and the process ends with ``os._exit(130)``: a
+    normal interpreter shutdown, with XLA's threads busy or a worker thread inside XLA,
+    aborted the process (SIGABRT, SIGSEGV) instead of exiting with 130.
+    """
+    box: dict = {}
+    # not Thread.join: a join interrupted by KeyboardInterrupt marks the thread as stopped
+    # while it still runs (CPython 3.11, bpo-45274's fix)
+    done = threading.Event()
+
+    def run() -> None:
+        try:
+            box["result"] = work()
+        except BaseException as exc:  # noqa: BLE001  (handed to the main thread)
+            box["error"] = exc
+        finally:
+            done.set()
+
+    threading.Thread(target=run, name="jaxest-batch", daemon=True).start()
+    try:
+        while not done.wait(0.1):
+            pass
+    except KeyboardInterrupt:
+        stop.set()
+        try:
+            done.wait(STOP_GRACE_S)
+        except KeyboardInterrupt:  # a second Ctrl-C: no more waiting
+            pass
+        stop.remove_temporaries()
+        # should the display or a flush hang (a lock the abandoned worker holds), end anyway
+        watchdog = threading.Timer(2.0, os._exit, (EXIT_INTERRUPTED,))
+        watchdog.daemon = True
+        watchdog.start()
+        try:
+            on_interrupt()
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            stop.remove_temporaries()  # a write that got further meanwhile
+            os._exit(EXIT_INTERRUPTED)
+    if "error" in box:
+        raise box.pop("error")
+    return box["result"]
 
 
 def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *,
@@ -160,8 +330,8 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
         for f in dataclasses.fields(config):
             a, b = getattr(was, f.name), getattr(config, f.name)
             if a != b and f.name != "reset":
-                typer.echo(f"warning: {params_path} was fitted with {f.name}={a!r}, this run "
-                           f"uses {b!r}", err=True)
+                _warn(f"warning: {params_path} was fitted with {f.name}={a!r}, this run uses "
+                      f"{b!r}")
     return config
 
 
@@ -180,6 +350,7 @@ def _load_params(params: Path | None) -> dict | None:
 
 
 @app.command("filter")
+@_ctrl_c_exits_130
 def filter_cmd(
     logs: List[Path] = typer.Argument(..., help="Input MCAP logs (LOG_FORMAT.md). Logs are filtered batch_size at a time as one vmap batch."),
     out: Path = typer.Option(..., "--out", "-o", help="Output: a .mcap file for one log, else a folder (each output keeps its log's file name)."),
@@ -199,6 +370,7 @@ def filter_cmd(
     batch_size: int = typer.Option(8, min=1, help="Logs read, filtered and written at a time (memory ~ batch_size logs)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Filter every log again, even when its output is up to date (by default a complete output made from the same input with the same settings is kept: an interrupted run resumes)."),
     report: Optional[Path] = typer.Option(None, help="Write a JSON report of every log's outcome here (updated after every batch)."),
+    export: Optional[ExportChoice] = typer.Option(None, help="Also write each estimate as a table beside its output (est.mcap -> est.csv or est.parquet): the columns of jaxest.load_estimate, time index t [s]."),
 ) -> None:
     """Filter logs with the thesis's EKF and write /estimate per LOG_FORMAT.md.
 
@@ -215,12 +387,14 @@ def filter_cmd(
                                solver=solver, imu_mode=imu_mode, imu_notch=imu_notch,
                                external_force=external_force, reset=reset, params_path=params)
     settings = batch.Settings(config=config, preset=preset.value if preset else None,
-                              tuned=tuned, smooth=smooth, chunk=chunk, batch_size=batch_size)
+                              tuned=tuned, smooth=smooth, chunk=chunk, batch_size=batch_size,
+                              export=export.value if export else None)
     t0 = time.perf_counter()
     try:
         batch.plan_outputs(logs, out)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--out")
+    stop = batch.Stop()
     with _progress() as bar:
         every = bar.add_task("logs", total=len(logs))  # its ETA is the whole batch's
         task = bar.add_task("reading", total=1)
@@ -228,15 +402,15 @@ def filter_cmd(
         def progress(what: str, done: int, total: int) -> None:
             bar.update(task, description=what, completed=done, total=total)
 
-        try:
-            outcomes = batch.run_batch(
-                logs, out, settings, overwrite=overwrite, report=report,
-                echo=typer.echo, warn=lambda w: typer.echo(w, err=True), progress=progress,
-                on_outcome=lambda _o: bar.advance(every))
-        except KeyboardInterrupt:
-            typer.echo("interrupted: the outputs written so far are complete; rerun the same "
-                       "command to resume", err=True)
-            raise typer.Exit(EXIT_INTERRUPTED)
+        def interrupted() -> None:
+            bar.stop()
+            typer.echo(INTERRUPTED_MESSAGE, err=True)
+
+        # a KeyboardInterrupt raised inside the batch: _ctrl_c_exits_130, after the display
+        outcomes = _interruptible(lambda: batch.run_batch(
+            logs, out, settings, overwrite=overwrite, report=report,
+            echo=typer.echo, warn=_warn, error=_error, progress=progress,
+            on_outcome=lambda _o: bar.advance(every), stop=stop), stop, interrupted)
     for line in batch.summary_lines(outcomes, time.perf_counter() - t0):
         typer.echo(line)
     code = batch.exit_code(outcomes)
@@ -257,7 +431,7 @@ def plot(
     try:
         lags = plots.plot_estimate(estimate, out, log)
     except (io.LogFormatError, OSError) as exc:
-        typer.echo(f"error: {exc}", err=True)
+        _error(f"error: {exc}")
         raise typer.Exit(EXIT_BAD_INPUT)
     for plane, lag in lags.items():
         typer.echo(f"phase lag of dphi_{plane} behind the IMU: {1e3 * lag:.0f} ms")
@@ -300,7 +474,7 @@ def evaluate(
         try:
             loaded.append(io.read_log(path, require_ft=config.model == "KMS", require_truth=True))
         except (io.LogFormatError, OSError) as exc:
-            typer.echo(f"error: {exc}", err=True)
+            _error(f"error: {exc}")
     if not loaded:
         raise typer.Exit(EXIT_BAD_INPUT)
     name = "tuned " + str(params) if params else "presets"
@@ -344,7 +518,7 @@ def tune(
     estimator: EstimatorChoice = typer.Option(EstimatorChoice.robust, help="The estimator to fit (robust, jaxest's default, or thesis); the options below change single settings of it. Recorded in the file; `jaxest filter --params` uses it."),
     model: Optional[ModelChoice] = typer.Option(None, help="KON or KMS."),
     meas: Optional[MeasChoice] = typer.Option(None, help="IMU, FULL or ACC."),
-    objective: str = typer.Option("nll", help="nll: innovation likelihood of the sensor components of z (under FULL the IMU's inclinations and rates; under IMU and ACC all of the IMU's) (no truth needed); nll_all: of every component of z, with the covariance that z_full's integrated heights and velocities have (no truth needed); truth: mean RMSE of phi, z, dphi and v per plane relative to the presets' on the training logs, plus a small NEES term (synthetic logs); rate: smooth rate trend with small phase lag."),
+    objective: ObjectiveChoice = typer.Option(ObjectiveChoice.nll, help="nll: innovation likelihood of the sensor components of z (under FULL the IMU's inclinations and rates; under IMU and ACC all of the IMU's) (no truth needed); nll_all: of every component of z, with the covariance that z_full's integrated heights and velocities have (no truth needed); truth: mean RMSE of phi, z, dphi and v per plane relative to the presets' on the training logs, plus a small NEES term (synthetic logs); rate: smooth rate trend with small phase lag."),
     steps: int = typer.Option(200, help="Optimisation steps (Adam)."),
     val: Optional[List[Path]] = typer.Option(None, "--val", help="Validation logs (early stopping, best-parameter choice)."),
     lr: float = typer.Option(0.05, help="Peak learning rate (log-parameters)."),
@@ -356,7 +530,7 @@ def tune(
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (default implicit Euler; 0 = explicit, compiles faster)."),
     solver: Optional[SolverChoice] = typer.Option(None, help=SOLVER_HELP),
     fit_p0: bool = typer.Option(False, help="Also fit the diagonal of P0."),
-    kind: str = typer.Option("diag", help="diag (log-diagonal) or cholesky (full covariances)."),
+    kind: KindChoice = typer.Option(KindChoice.diag, help="diag (log-diagonal) or cholesky (full covariances)."),
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
     fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
     imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold (each IMU sample re-used at every step until the next; the likelihood scores it once) or mask (the filter uses each sample once). Recorded in the file; `jaxest filter --params` uses it."),
@@ -374,11 +548,11 @@ def tune(
     code = tune_command(
         [str(p) for p in logs], str(out), estimator=estimator.value,
         model=model.value if model else None, meas=meas.value if meas else None,
-        objective=objective,
+        objective=objective.value,
         steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
         seed=seed, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
-        theta=theta, solver=solver.value if solver else None, fit_p0=fit_p0, kind=kind,
+        theta=theta, solver=solver.value if solver else None, fit_p0=fit_p0, kind=kind.value,
         model_params=tuple(model_param or ()),
         fit_r=fit_r, imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
         model_uncertainty=uncertainty, external_force=external_force)
@@ -426,7 +600,7 @@ def simulate(
                f"stance switches, Newton max {int(it.max())} it -> {out} "
                f"({time.perf_counter() - t0:.1f} s)")
     if not bool(np.all(np.asarray(sim.info["converged"]))):
-        typer.echo("warning: the simulator's implicit step did not always converge", err=True)
+        _warn("warning: the simulator's implicit step did not always converge")
         raise typer.Exit(EXIT_CHECK_FAILED)
 
 
@@ -466,6 +640,38 @@ def demo(
     typer.echo(f"plot written: {fig_path}  ({time.perf_counter() - t0:.1f} s in all)")
     if not np.all(np.isfinite(est.mean)):
         raise typer.Exit(EXIT_CHECK_FAILED)
+
+
+@app.command()
+def convert(
+    bag: Path = typer.Argument(..., help="A rosbag2 folder (MCAP or SQLite storage) or its .mcap file, or a ROS 1 .bag."),
+    out: Path = typer.Option(..., "--out", "-o", help="The LOG_FORMAT.md log to write (.mcap)."),
+    map_file: Path = typer.Option(..., "--map", help="Map file (TOML): the bag's topics for the plan, IMU and foot wrenches, header.stamp or receive time, each sensor's frame and transform (README, 'ROS bags in')."),
+    robot: Optional[Path] = typer.Option(None, "--robot", help="Robot file (TOML, SI units: mass, theta_V, theta_S, g, b1, b2, l1, l2, u, v, w) written into the log's jaxest.robot metadata; default LOLA's (thesis table F.1)."),
+) -> None:
+    """Convert a ROS bag into a LOG_FORMAT.md log that `jaxest filter` reads."""
+    from jaxest import bags, io
+
+    if out.resolve() == bag.resolve():
+        raise typer.BadParameter("the output would replace the bag", param_hint="--out")
+    try:
+        bag_map = bags.read_map(map_file)
+    except (bags.MapError, OSError) as exc:
+        raise typer.BadParameter(str(exc), param_hint="--map")
+    try:
+        robot_values = bags.read_robot(robot) if robot is not None else None
+    except (bags.MapError, OSError) as exc:
+        raise typer.BadParameter(str(exc), param_hint="--robot")
+    try:
+        report = bags.convert(bag, out, bag_map, robot_values)
+    except (io.LogFormatError, bags.MapError, OSError) as exc:
+        _error(f"error: {exc}")
+        raise typer.Exit(EXIT_BAD_INPUT)
+    for w in report.warnings:
+        _warn(f"warning: {w}")
+    n = sum(report.messages.values())
+    typer.echo(", ".join(f"{k} {v}" for k, v in report.messages.items())
+               + f" messages -> {out} ({report.seconds:.1f} s, {n / max(report.seconds, 1e-9):.0f} messages/s)")
 
 
 @app.command("demo-core")

@@ -117,7 +117,7 @@ def write(
     start = end = 0
 
     def flush() -> None:
-        nonlocal parts, size, index, start, end
+        nonlocal parts, size, index
         records = b"".join(parts)
         data = compress(records) if compress is not None else records
         body = (_U64.pack(start) + _U64.pack(end) + _U64.pack(len(records))

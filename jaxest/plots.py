@@ -8,8 +8,14 @@ the phase lag of the estimate (fig. 4.5), trace(P) per plane (fig. 4.1/4.2, eq. 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from jaxest import io
 
 
 def phase_lag(estimate: np.ndarray, reference: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
@@ -24,12 +30,40 @@ def phase_lag(estimate: np.ndarray, reference: np.ndarray, dt: float, max_lag: f
     return float(lags[int(np.argmax(corr))] * dt)
 
 
-def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | None = None) -> dict:
-    """Draw the figure; returns the phase lags it printed ({'V': s, 'S': s} or {})."""
-    import matplotlib
+def plot_estimate_figure(estimate: str | Path, log: str | Path | io.Log | None = None,
+                         axes=None) -> Figure:
+    """The figure of ``jaxest plot`` for an estimate file, as a :class:`matplotlib.figure.
+    Figure` (made without pyplot: matplotlib's backend is left as it is, and the figure is
+    not registered with pyplot, so nothing needs closing). ``log``: the input log (its path,
+    or the :class:`jaxest.io.Log`), which adds the measured IMU signals, the phase lags and
+    the truth. ``axes``: 3 x 2 axes to draw into (e.g. ``plt.subplots(3, 2)[1]``), whose
+    figure is returned; the figure's title and layout are then left to the caller.
+    ``fig.jaxest_lags`` holds the phase lags of the rate estimates ({'V': s, 'S': s}, or {}
+    without a log)."""
+    fig, _lags = _draw(estimate, log, axes)
+    return fig
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | None = None) -> dict:
+    """Draw the figure (:func:`plot_estimate_figure`) and write it to ``out`` (PNG, written
+    whole: a temporary file renamed into place); returns the phase lags it printed
+    ({'V': s, 'S': s} or {}). matplotlib's backend is left as it is."""
+    fig, lags = _draw(est_path, log_path, None)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp.png")
+    try:
+        fig.savefig(tmp, dpi=100)
+        tmp.replace(out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return lags
+
+
+def _draw(est_path, log, axes):
+    """(figure, phase lags) of :func:`plot_estimate_figure`."""
+    from matplotlib.figure import Figure
 
     from jaxest import io, pipeline
     from jaxest.biped import estimator as E
@@ -39,7 +73,8 @@ def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | 
         raise io.LogFormatError(str(est_path), "required topic is missing", topic="/estimate")
     est = topics["/estimate"]
     t = (est["t_ns"] - est["t_ns"][0]) * 1e-9
-    log = io.read_log(log_path) if log_path else None
+    if log is not None and not isinstance(log, io.Log):
+        log = io.read_log(log)
     meas = None
     if log is not None:
         steps = pipeline.steps_from_log(log, E.EstimatorConfig.thesis())  # the raw IMU
@@ -47,7 +82,13 @@ def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | 
     truth = log.truth if log is not None else None
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.002
 
-    fig, ax = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    own = axes is None
+    if own:
+        fig = Figure(figsize=(13, 10))
+        ax = fig.subplots(3, 2, sharex=True)
+    else:
+        ax = np.asarray(axes, dtype=object).reshape(3, 2)
+        fig = ax[0, 0].figure
     lags = {}
     for col, (plane, xs) in enumerate((("V", "x_V"), ("S", "x_S"))):
         x = est[xs]
@@ -89,12 +130,8 @@ def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | 
     a.legend(fontsize=7)
     for a in ax[-1]:
         a.set_xlabel("t [s]")
-    fig.suptitle(f"jaxest: {Path(est_path).name}")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(out)
-    return lags
+    if own:
+        fig.suptitle(f"jaxest: {Path(est_path).name}")
+        fig.tight_layout()
+    fig.jaxest_lags = lags
+    return fig, lags

@@ -232,12 +232,11 @@ from IPython.display import Image
 est_path = OUT / "walk_3s_estimate.mcap"
 pipeline.write_outputs(est_path, log, est)
 lags = plots.plot_estimate(est_path, OUT / "walk_3s.png", log_path=path)
-%matplotlib inline
 print("phase lags of the rate estimate behind the gyro [s]:", lags)
 display(Image(filename=str(OUT / "walk_3s.png"), width=900))"""),
 ("md", """\
-(`plot_estimate` switches matplotlib to its file backend, so the cell turns inline figures
-back on.)
+`plots.plot_estimate_figure(est_path, log=path)` returns the same figure as a matplotlib
+`Figure` instead (or draws it into 3 x 2 axes of one's own, `axes=`), to show or change it here.
 
 ## Where next
 

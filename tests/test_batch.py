@@ -7,8 +7,11 @@ them share one compiled filter program (about 20 s of compilation for the module
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -70,16 +73,27 @@ def _stale_temporaries(folder: Path) -> list[str]:
     return [p.name for p in folder.iterdir() if p.name.endswith(".tmp")]
 
 
-def test_a_bad_log_is_reported_and_the_rest_are_filtered(logs, tmp_path):
+def test_a_bad_log_is_reported_and_the_rest_are_filtered(logs, tmp_path, caplog):
     out = tmp_path / "out"
     report = tmp_path / "report.json"
     order = ["walk", "broken", "saturated", "truncated", "wild", "curve"]
-    r = runner.invoke(app, ["filter", *(str(logs[k]) for k in order), "-o", str(out),
-                            "--report", str(report), *FAST])
+    with caplog.at_level(logging.WARNING, logger="jaxest"):
+        r = runner.invoke(app, ["filter", *(str(logs[k]) for k in order), "-o", str(out),
+                                "--report", str(report), *FAST])
     assert r.exit_code == 3, r.output  # refused inputs outrank the diverged output (1)
     text = r.output
     assert f"broken.mcap: REFUSED: {logs['broken']}: not an MCAP file" in text
     assert "truncated.mcap: REFUSED: " in text and "truncated" in text.split("truncated.mcap: REFUSED")[1]
+    # refusals and warnings on stderr (and in the log), results and the summary on stdout
+    for line in ("broken.mcap: REFUSED: ", "truncated.mcap: REFUSED: ",
+                 "warning: saturated.mcap: /imu: 20 implausible samples skipped"):
+        assert line in r.stderr and line not in r.stdout, line
+    assert "walk.mcap: 500 steps" in r.stdout and "walk.mcap" not in r.stderr
+    assert "summary: 6 logs in" in r.stdout and "  refused: " in r.stdout
+    logged = [(rec.levelno, rec.getMessage()) for rec in caplog.records if rec.name == "jaxest"]
+    assert any(lv == logging.WARNING and m.startswith(
+        "saturated.mcap: /imu: 20 implausible samples skipped") for lv, m in logged), logged
+    assert sum(lv == logging.ERROR and "REFUSED" in m for lv, m in logged) == 2
     assert ("summary: 6 logs in" in text and "3 done, 1 diverged, 0 up to date (skipped), "
             "2 refused, 0 failed" in text), text
     # the saturated samples were skipped and counted, with a warning naming time and field
@@ -150,7 +164,8 @@ def test_an_interrupted_batch_leaves_complete_outputs_and_resumes(logs, tmp_path
     monkeypatch.setattr(pipeline, "write_outputs", write_then_interrupt)
     r = runner.invoke(app, ["filter", *three, "-o", str(out), *FAST])
     assert r.exit_code == 130, r.output
-    assert "interrupted" in r.output and "rerun the same command to resume" in r.output
+    assert "interrupted" in r.stderr and "rerun the same command to resume" in r.stderr
+    assert "rerun the same command" not in r.stdout
     assert sorted(p.name for p in out.iterdir()) == ["walk.mcap"]  # no partial file at all
     monkeypatch.setattr(pipeline, "write_outputs", real_write)
     r = runner.invoke(app, ["filter", *three, "-o", str(out), *FAST])
@@ -173,6 +188,7 @@ def test_a_failed_write_is_reported_with_exit_4(logs, tmp_path, monkeypatch):
                             *FAST])
     assert r.exit_code == 4, r.output
     assert "curve.mcap: FAILED: " in r.output and "No space left on device" in r.output
+    assert "curve.mcap: FAILED: " in r.stderr and "curve.mcap: FAILED: " not in r.stdout
     assert (out / "walk.mcap").exists() and not (out / "curve.mcap").exists()
 
 
@@ -305,3 +321,78 @@ def test_progress_says_when_it_compiles_and_counts_every_log(logs, tmp_path):
     assert [w for w, d, _n in seen if d == 0][1].startswith("filtering 1 log(s)")  # 2nd batch
     assert all(not w.startswith("compiling") for w, d, _n in seen if d > 0)
     assert [Path(o.log).name for o in outcomes] == ["walk.mcap", "curve.mcap", "saturated.mcap"]
+
+
+def test_a_stop_request_ends_the_batch_at_a_safe_point_and_it_resumes(logs, tmp_path):
+    """A :class:`batch.Stop` set from elsewhere (the command line's Ctrl-C handler, in the
+    main thread) stops the batch before its next write: the first log's output is complete,
+    the second log of the same batch is never written, no temporary file is left, and a
+    rerun keeps the first and does the rest."""
+    settings = batch.Settings(config=E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0)),
+                              chunk=256, batch_size=2)
+    out = tmp_path / "out"
+    stop = batch.Stop()
+    done = []
+
+    def on_outcome(o):
+        done.append(Path(o.log).name)
+        stop.set()  # as if Ctrl-C came while the first output was being written
+
+    with pytest.raises(KeyboardInterrupt):
+        batch.run_batch([logs["walk"], logs["curve"], logs["saturated"]], out, settings,
+                        echo=lambda _l: None, on_outcome=on_outcome, stop=stop)
+    assert done == ["walk.mcap"]
+    assert sorted(p.name for p in out.iterdir()) == ["walk.mcap"]  # complete, nothing else
+    outcomes = batch.run_batch([logs["walk"], logs["curve"]], out, settings,
+                               echo=lambda _l: None)
+    assert [o.status for o in outcomes] == ["up to date", "done"]
+
+
+def test_stop_removes_the_temporary_files_of_the_writes_in_progress(tmp_path):
+    """What the command line removes before it ends a process whose batch is stuck inside
+    XLA: the temporary file io.atomic_path made for an output being written, and nothing
+    else (another output's, or an older leftover of another run)."""
+    stop = batch.Stop()
+    target, other = tmp_path / "walk.mcap", tmp_path / "curve.mcap"
+    old = tmp_path / ".walk.mcap.leftover.tmp"
+    old.write_bytes(b"an older run's")
+    os.utime(old, (time.time() - 3600, time.time() - 3600))
+    with io.atomic_path(other) as other_tmp:
+        Path(other_tmp).write_bytes(b"not registered")
+        with contextlib.suppress(OSError):  # the abandoned write cannot complete any more
+            with stop.writing(target), io.atomic_path(target) as tmp:
+                Path(tmp).write_bytes(b"half a file")
+                assert stop.remove_temporaries() == [Path(tmp)]
+                assert not Path(tmp).exists()
+        assert Path(other_tmp).exists() and old.exists()
+    assert not target.exists() and other.read_bytes() == b"not registered"
+    assert stop.remove_temporaries() == []  # nothing being written any more
+    stop.set()
+    with pytest.raises(KeyboardInterrupt):  # once set, no new write begins
+        with stop.writing(target):
+            pass
+
+
+def test_export_writes_a_table_beside_each_output_also_for_finished_ones(logs, tmp_path):
+    import pandas as pd
+
+    from jaxest import tables
+
+    out = tmp_path / "out"
+    two = [str(logs["walk"]), str(logs["curve"])]
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST, "--export", "csv"])
+    assert r.exit_code == 0, r.output
+    for name, T in (("walk", 500), ("curve", 400)):
+        df = pd.read_csv(out / f"{name}.csv", index_col="t")
+        ref = tables.load_estimate(out / f"{name}.mcap")
+        assert df.shape == ref.shape == (T, ref.shape[1]) and list(df.columns) == list(ref.columns)
+        np.testing.assert_array_equal(df.to_numpy(), ref.to_numpy())  # %.17g: exact
+    # a later run that only adds the Parquet tables filters nothing again
+    before = (out / "walk.mcap").stat().st_mtime_ns
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST, "--export", "parquet"])
+    assert r.exit_code == 0 and r.output.count("up to date, skipped") == 2, r.output
+    assert (out / "walk.mcap").stat().st_mtime_ns == before
+    pq = pd.read_parquet(out / "curve.parquet")
+    np.testing.assert_array_equal(pq.to_numpy(), tables.load_estimate(out / "curve.mcap").to_numpy())
+    r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST, "--export", "xlsx"])
+    assert r.exit_code == 2

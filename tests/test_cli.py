@@ -56,6 +56,10 @@ def test_filter_batch_to_folder_and_refused_log_gives_exit_3(short_logs, tmp_pat
     r = runner.invoke(app, ["filter", *map(str, short_logs), str(bad), "-o", str(out), "--estimator", "thesis", "--theta", "0"])
     assert r.exit_code == 3, r.output
     assert "broken.mcap" in r.output and "not an MCAP file" in r.output
+    # the refusal on stderr, the results and the summary (which lists it) on stdout
+    assert "broken.mcap: REFUSED:" in r.stderr and "broken.mcap: REFUSED:" not in r.stdout
+    assert "summary: 3 logs" in r.stdout and "refused: " in r.stdout and "summary" not in r.stderr
+    assert "walk.mcap: 500 steps" in r.stdout and "walk.mcap" not in r.stderr
     for p in short_logs:  # the good logs of the batch were still filtered
         est = pipeline.read_topics(out / p.name, ["/estimate"])["/estimate"]
         assert est["x_V"].shape[0] == io.read_log(p).t.shape[0]
@@ -73,7 +77,14 @@ def test_plot_and_evaluate(short_logs, tmp_path):
     fig = tmp_path / "fig.png"
     r = runner.invoke(app, ["plot", str(est), "--log", str(short_logs[0]), "-o", str(fig)])
     assert r.exit_code == 0, r.output
-    assert fig.stat().st_size > 10_000 and "phase lag" in r.output
+    assert fig.stat().st_size > 10_000 and "phase lag" in r.stdout and not r.stderr
+    # errors on stderr only, with their exit code
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not a log")
+    r = runner.invoke(app, ["plot", str(bad), "-o", str(tmp_path / "bad.png")])
+    assert r.exit_code == 3 and "error: " in r.stderr and "error" not in r.stdout
+    r = runner.invoke(app, ["evaluate", str(bad), "--estimator", "thesis", "--theta", "0"])
+    assert r.exit_code == 3 and "error: " in r.stderr and not r.stdout
     js = tmp_path / "eval.json"
     r = runner.invoke(app, ["evaluate", str(short_logs[0]), "--estimator", "thesis", "--theta",
                             "0", "--json", str(js)])
@@ -96,6 +107,95 @@ def test_help_explains_every_command():
         assert cmd in r.output
     r = runner.invoke(app, ["filter", "--help"])
     assert "--smooth" in r.output and "--preset" in r.output
+
+
+def test_help_lists_the_exit_codes_and_every_fixed_choice():
+    r = runner.invoke(app, ["--help"], env={"COLUMNS": "200"})
+    assert r.exit_code == 0 and "Exit codes" in r.stdout and "--version" in r.stdout
+    for code in ("0    success", "1    a result failed", "2    bad usage", "3    one or more input",
+                 "4    one or more logs failed", "130  interrupted (Ctrl-C)"):
+        assert code in r.stdout, code
+    r = runner.invoke(app, ["tune", "--help"], env={"COLUMNS": "200"})
+    assert "<nll|nll_all|truth|rate>" in r.stdout and "<diag|cholesky>" in r.stdout
+    assert "<robust|thesis>" in r.stdout and "<hold|mask>" in r.stdout
+    lines = {line.split()[1]: line for line in r.stdout.splitlines()
+             if line.startswith("│") and len(line.split()) > 2 and line.split()[1].startswith("--")}
+    assert "<str>" not in lines["--objective"] and "<str>" not in lines["--kind"]
+    assert "<str>" in lines["--imu-notch"]  # free text: off, auto or frequencies
+
+
+def test_version_is_the_installed_package_version():
+    from importlib.metadata import version
+
+    r = runner.invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.stdout.strip() == version("jaxest") and not r.stderr
+
+
+def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_path, capsys,
+                                                             caplog):
+    import tuning.cli
+    from jaxest.cli import KindChoice, ObjectiveChoice
+
+    assert tuple(c.value for c in ObjectiveChoice) == tuning.cli.OBJECTIVES
+    assert tuple(c.value for c in KindChoice) == ("diag", "cholesky")
+    real = tuning.cli.tune_command
+    seen = {}
+    monkeypatch.setattr(tuning.cli, "tune_command", lambda logs, out, **kw: seen.update(kw) or 0)
+    for objective in tuning.cli.OBJECTIVES:
+        for kind in ("diag", "cholesky"):
+            r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
+                                    "--objective", objective, "--kind", kind])
+            assert r.exit_code == 0, r.output
+            assert seen["objective"] == objective and type(seen["objective"]) is str
+            assert seen["kind"] == kind and type(seen["kind"]) is str
+    r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"), "--kind", "full"])
+    assert r.exit_code == 2 and "full" in r.stderr and not r.stdout
+    # tune_command's own refusals: stderr and the "jaxest" logger, exit code 2
+    with caplog.at_level(logging.ERROR, logger="jaxest"):
+        assert real([str(tmp_path / "missing.mcap")], str(tmp_path / "t.json"),
+                    objective="truth", progress=False) == 2
+    err = capsys.readouterr()
+    assert "error: " in err.err and "missing.mcap" in err.err and not err.out
+    assert any(rec.name == "jaxest" and rec.levelno == logging.ERROR
+               and "missing.mcap" in rec.getMessage() for rec in caplog.records)
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_plot_estimate_figure_leaves_matplotlib_alone(short_logs, tmp_path):
+    """plot_estimate_figure returns a Figure made without pyplot (nothing registered there,
+    the backend not switched) and draws into given axes; plot_estimate still writes the PNG
+    and returns the lags, also without switching the backend."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
+
+    from jaxest import plots
+
+    config = E.EstimatorConfig.thesis(theta=E.EstimatorConfig.thesis().theta._replace(theta=0.0))
+    log = io.read_log(short_logs[0])
+    est = pipeline.estimate_steps([pipeline.steps_from_log(log, config)],
+                                  [pipeline.params_from_log(log, "SIM", config)],
+                                  pipeline.noise_for("SIM", config), config)[0]
+    est_path = tmp_path / "est.mcap"
+    pipeline.write_outputs(est_path, log, est, config=config)
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")  # anything but Agg, which the old plot_estimate switched to
+    try:
+        figs = plt.get_fignums()
+        fig = plots.plot_estimate_figure(est_path, log=short_logs[0])
+        assert isinstance(fig, Figure) and len(fig.axes) == 6
+        assert set(fig.jaxest_lags) == {"V", "S"} and "lags the measurement" in fig.axes[2].get_title()
+        assert plots.plot_estimate_figure(est_path).jaxest_lags == {}  # no log: no lags
+        mine = Figure()
+        axes = mine.subplots(3, 2)
+        assert plots.plot_estimate_figure(est_path, log=log, axes=axes) is mine
+        assert all(a.lines for a in axes.flat)
+        lags = plots.plot_estimate(est_path, tmp_path / "fig.png", short_logs[0])
+        assert lags == fig.jaxest_lags and (tmp_path / "fig.png").stat().st_size > 10_000
+        assert [p.name for p in tmp_path.iterdir() if "tmp" in p.name] == []
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == figs
+    finally:
+        matplotlib.use(before)
 
 
 @pytest.mark.parametrize("stored", [False, True], ids=["jit", "stored"])
@@ -148,7 +248,7 @@ def _estimate_metadata(path) -> dict:
         return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}["jaxest.estimate"]
 
 
-def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, tmp_path):
+def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, tmp_path, caplog):
     """--imu-notch auto notches the sample log's vibration and says so (this 1 s cut resolves
     only the 52 Hz mode; the whole log's three are in tests/core/test_notch.py); a tuned file
     fitted with notches and the external-force states brings both along; a bad spelling is
@@ -169,9 +269,15 @@ def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, t
     params = tmp_path / "tuned.json"
     params.write_text(json.dumps(tuned))
     out2 = tmp_path / "from_file.mcap"
-    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out2), "--theta", "0",
-                            "--params", str(params)])
+    with caplog.at_level(logging.WARNING, logger="jaxest"):
+        r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out2), "--theta", "0",
+                                "--params", str(params)])
     assert r.exit_code == 0, r.output
+    # --theta differs from the file's: a warning on stderr (not stdout) and in the log
+    warning = f"warning: {params} was fitted with theta="
+    assert warning in r.stderr and warning not in r.stdout
+    assert [rec.getMessage() for rec in caplog.records if rec.name == "jaxest"
+            and rec.levelno == logging.WARNING and "was fitted with theta=" in rec.getMessage()]
     assert _estimate_metadata(out2)["imu_notch"] == ("angular_velocity 18, 31 Hz; "
                                                      "linear_acceleration 18, 31 Hz")
     assert "/external_force" in pipeline.read_topics(out2, ["/external_force"])  # from the file

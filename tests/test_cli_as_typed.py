@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from jaxest import pipeline
+from jaxest import bags, io, pipeline
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +33,13 @@ def test_help_and_every_command_as_typed(work, jaxest_cli):
     assert data["estimator"]["estimator"] == "robust"
     dz = data["logs"]["walk.mcap"]["dz_S"]
     assert dz["rmse"] < dz["reference_rmse"]  # better than reporting 0
+    # a ROS 2 bag of the walk, as a robot would record it, converted back
+    bags.write_bag(work / "walk.mcap", work / "walk_bag", imu_rotation=(0.0, 0.0, 0.6, 0.8),
+                   map_path=work / "map.toml")
+    r = jaxest_cli("convert", "walk_bag", "-o", "converted.mcap", "--map", "map.toml", cwd=work)
+    assert "/plan 3000, /imu 1200" in r.stdout and "messages/s" in r.stdout
+    assert "LOLA's parameters" in r.stderr
+    assert io.read_log(work / "converted.mcap").imu_mask.sum() == 1200
 
 
 def test_demos_as_typed(work, jaxest_cli):

@@ -1,13 +1,15 @@
 """``jaxest tune``: fit Q and R (and optionally P0, model parameters) on logs.
 
 :func:`tune_command` takes plain arguments so that the command-line layer only forwards
-them; it prints a summary and returns an exit code (0 ok, 2 bad input).
+them; it prints a summary (to ``stream``, stdout by default) and returns an exit code (0 ok,
+2 bad input). Errors and warnings go to stderr and to the "jaxest" logger.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import sys
 import time
 from typing import Mapping, Sequence
@@ -43,6 +45,16 @@ filter's own last estimate (eq. 3.34-3.36), so their innovations measure the mod
 itself; their likelihood only grows as their R shrinks. Their R keeps its preset value.
 The eight components of z_acc and of the IMU model are all sensor data; the terrain's
 stance-gap rows after them are a constraint, not a sensor, and keep their R too."""
+
+logger = logging.getLogger("jaxest")
+
+
+def _complain(text: str) -> None:
+    """An ``error: ...`` or ``warning: ...`` line: on stderr and to the "jaxest" logger."""
+    print(text, file=sys.stderr)
+    level, _, message = text.partition(": ")
+    logger.log(logging.WARNING if level == "warning" else logging.ERROR, message)
+
 
 NEES_WEIGHT = 0.01
 """Weight of the NEES calibration term of the truth objective (keeps P honest without
@@ -236,13 +248,11 @@ def tune_command(
     that size. Returns the exit code.
     """
     stream = sys.stdout if stream is None else stream
-    err = sys.stderr
     if objective not in OBJECTIVES:
-        print(f"error: unknown objective {objective!r}; use one of {', '.join(OBJECTIVES)}",
-              file=err)
+        _complain(f"error: unknown objective {objective!r}; use one of {', '.join(OBJECTIVES)}")
         return 2
     if not logs:
-        print("error: no training logs given", file=err)
+        _complain("error: no training logs given")
         return 2
     try:
         config = estimator_config(model, meas, estimator=estimator, theta=theta,
@@ -265,11 +275,10 @@ def tune_command(
             vbatch = log_batch(v_logs, v_steps, v_params, remat_chunk, need_truth, new_only)
         t_read = time.perf_counter() - t0
     except (OSError, ValueError) as exc:  # LogFormatError is a ValueError
-        print(f"error: {exc}", file=err)
+        _complain(f"error: {exc}")
         return 2
     if len(set(src)) > 1:
-        print(f"warning: logs mix presets {sorted(set(src))}; initial noise from {src[0]}",
-              file=err)
+        _complain(f"warning: logs mix presets {sorted(set(src))}; initial noise from {src[0]}")
 
     noise0 = E.noise_preset(src[0], config)
     components = SENSOR_COMPONENTS.get(config.meas) if objective == "nll" else None
@@ -281,7 +290,7 @@ def tune_command(
                                        share_planes=share_planes, fit_P0=fit_p0,
                                        model_params=tuple(model_params), frozen_r=frozen_r)
     except ValueError as exc:
-        print(f"error: {exc}", file=err)
+        _complain(f"error: {exc}")
         return 2
     problem = O.Problem(E.make_model(config), param, E.initial_belief)
     if objective in LIKELIHOODS:
@@ -309,7 +318,7 @@ def tune_command(
         res = fit(obj, param.init(), train, vbatch, fcfg, trainable=param.trainable(),
                   project=param.project, resume=resume, program_key=program_key)
     except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=err)
+        _complain(f"error: {exc}")
         return 2
 
     output.save_params(out, param, res.theta,

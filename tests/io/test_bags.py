@@ -3,6 +3,7 @@ topic names, header stamps, the IMU rotated by its mounting, the wrenches in the
 frames and signs) converts back to the sample log it was made from, and bad bags and maps are
 refused with located errors, writing nothing."""
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -267,3 +268,23 @@ def test_the_bag_map_layout_is_the_documented_one(made):
     assert (right.topic, right.frame, right.sign) == ("/r_foot/ft", "r_ft_sensor", -1.0)
     np.testing.assert_allclose(right.offset, OFFSET)
     assert m.source == "sim" and m.scenario == "walk" and m.plan_topic == "/jaxest/plan"
+
+
+def test_the_readmes_bag_quick_start_runs_as_printed(made, tmp_path, monkeypatch):
+    import re
+
+    import matplotlib
+
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("### ROS bags in, Foxglove and pandas out"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 10
+    shutil.copytree(made / "walk_mcap", tmp_path / "walk_bag")
+    shutil.copy(made / "map_mcap.toml", tmp_path / "walk_map.toml")
+    (tmp_path / "robot.toml").write_text("".join(f"{k} = {v!r}\n"
+                                                 for k, v in io.LOLA_ROBOT.items()))
+    monkeypatch.chdir(tmp_path)
+    matplotlib.use("Agg")
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    assert scope["df"].shape[0] == 3000 and (tmp_path / "walk_estimate.mcap").exists()
