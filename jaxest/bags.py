@@ -313,15 +313,16 @@ def _concat(parts: list) -> cdr.Decoded | list[str]:
         {k: np.concatenate([p.fields[k] for p in parts]) for k in parts[0].fields})
 
 
-def _read_topics(bag: str, wanted: dict[str, tuple[str, ...]]) -> dict[str, _Raw]:
+def _read_topics(bag: str, wanted: dict[str, tuple[str, ...]], progress=None
+                 ) -> dict[str, _Raw]:
     """Every message of the ``wanted`` topics (topic -> accepted types), decoded per topic in
-    batches of :data:`_BATCH` (bounded memory)."""
+    batches of :data:`_BATCH` (bounded memory); ``progress(done, total)`` after each batch."""
     from rosbags.highlevel import AnyReader
 
     try:
-        reader_cm = AnyReader([Path(bag)])
-        reader = reader_cm.__enter__()
-    except Exception as exc:
+        reader = AnyReader([Path(bag)])
+        reader.open()
+    except Exception as exc:  # rosbags raises several types for a missing or broken bag
         raise io.LogFormatError(bag, f"not a readable ROS bag ({type(exc).__name__}: {exc})"
                                 ) from None
     try:
@@ -347,6 +348,7 @@ def _read_topics(bag: str, wanted: dict[str, tuple[str, ...]]) -> dict[str, _Raw
                 pending[t] = ([], [])
 
         every = [c for cs in conns.values() for c in cs]
+        total = sum(c.msgcount for c in every)
         for conn, stamp, data in reader.messages(connections=every):
             t = by_id[id(conn)]
             datas, times = pending[t]
@@ -354,6 +356,8 @@ def _read_topics(bag: str, wanted: dict[str, tuple[str, ...]]) -> dict[str, _Raw
             times.append(stamp)
             if len(datas) >= _BATCH:
                 flush(t)
+                if progress is not None:
+                    progress(sum(count.values()), total)
         for t in wanted:
             flush(t)
             if not parts[t]:
@@ -366,7 +370,7 @@ def _read_topics(bag: str, wanted: dict[str, tuple[str, ...]]) -> dict[str, _Raw
                           dec if isinstance(dec, list) else None)
         return out
     finally:
-        reader_cm.__exit__(None, None, None)
+        reader.close()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -549,12 +553,14 @@ def _plan_from_file(path: str) -> dict[str, np.ndarray]:
 
 
 def convert(bag: str | os.PathLike, out: str | os.PathLike, bag_map: BagMap | str | os.PathLike,
-            robot: Mapping[str, float] | str | os.PathLike | None = None) -> ConvertReport:
+            robot: Mapping[str, float] | str | os.PathLike | None = None, *,
+            progress=None) -> ConvertReport:
     """Convert ``bag`` by ``bag_map`` (a :class:`BagMap` or a map file's path) into the
     LOG_FORMAT.md log ``out`` (written atomically).
 
     ``robot``: the ``jaxest.robot`` values or a robot file's path (:func:`read_robot`); None
-    writes LOLA's (table F.1) and says so in the report's warnings.
+    writes LOLA's (table F.1) and says so in the report's warnings. ``progress(done, total)``:
+    called with the messages read so far, while the bag is read.
     """
     import time as _time
 
@@ -571,7 +577,7 @@ def convert(bag: str | os.PathLike, out: str | os.PathLike, bag_map: BagMap | st
         wanted[bag_map.plan_topic] = (PLAN_TYPE,)
     if len(wanted) < 1 + len(bag_map.ft) + (bag_map.plan_topic is not None):
         raise MapError(f"{bag_map.path}: one bag topic is mapped twice")
-    raw = _read_topics(bag, wanted)
+    raw = _read_topics(bag, wanted, progress)
     plan = (_plan_from_texts(bag, bag_map.plan_topic, raw[bag_map.plan_topic])
             if bag_map.plan_topic is not None else _plan_from_file(bag_map.plan_file))
     sensors = {"/imu": _imu_arrays(bag, bag_map.imu, raw[bag_map.imu.topic])}
@@ -624,21 +630,35 @@ def _floats(objs: list[bytes], name: str, k: int) -> np.ndarray:
                        for r in rows], np.float64)
 
 
+def _as_ros1(store1: Any, msg: Any) -> Any:
+    """A ROS 2 message object as the ROS 1 type of the same name (fields ROS 2 lacks, such
+    as ``header.seq``, are 0)."""
+    import dataclasses
+
+    cls = store1.types[msg.__msgtype__]
+    values = {}
+    for f in dataclasses.fields(cls):
+        v = getattr(msg, f.name, 0)
+        values[f.name] = _as_ros1(store1, v) if hasattr(v, "__msgtype__") else v
+    return cls(**values)
+
+
 def write_bag(log_path: str | os.PathLike, bag_path: str | os.PathLike, *,
               storage: str = "mcap", imu_rotation=(0.0, 0.0, 0.0, 1.0),
               ft_rotation=(0.0, 0.0, 0.0, 1.0), ft_offset=(0.0, 0.0, 0.0),
               latency_ns: int = 250_000, map_path: str | os.PathLike | None = None) -> None:
     """Write the LOG_FORMAT log ``log_path`` as a rosbag2 (``storage`` "mcap" or "sqlite3")
-    the way a robot would record it: topics :data:`BAG_TOPICS`, the IMU rotated by its
+    or a ROS 1 bag (``storage`` "ros1", ``bag_path`` a ``.bag`` file) the way a robot would
+    record it: topics :data:`BAG_TOPICS`, the IMU rotated by its
     mounting ``imu_rotation`` (quaternion of the sensor frame in the IMU frame), the wrenches
     as the sensors read them (frame ``ft_rotation`` in T, origin ``ft_offset`` from K/L, the
     foot's load: sign -1), ``header.stamp`` the log's sample time and the receive time
     ``latency_ns`` later; the plan as ``std_msgs/msg/String`` JSON at its log time. With
     ``map_path``, also writes the map file that converts it back (:func:`convert`)."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    if storage not in ("mcap", "sqlite3", "ros1"):
+        raise ValueError(f"storage must be 'mcap', 'sqlite3' or 'ros1', got {storage!r}")
     store = get_typestore(Stores.ROS2_HUMBLE)
     msgs = _log_messages(os.fspath(log_path))
     streams = []  # (receive times, payloads, topic, type)
@@ -666,11 +686,28 @@ def write_bag(log_path: str | os.PathLike, bag_path: str | os.PathLike, *,
     times = np.concatenate([s[0] for s in streams])
     which = np.concatenate([np.full(len(s[0]), j) for j, s in enumerate(streams)])
     order = np.lexsort((which, times))
-    with Writer(Path(bag_path), version=9, storage_plugin=plugin) as w:
-        conns = [w.add_connection(s[2], s[3], typestore=store) for s in streams]
+    if storage == "ros1":
+        from rosbags.rosbag1 import Writer as Writer1
+
+        writer = Writer1(Path(bag_path))
+        store1 = get_typestore(Stores.ROS1_NOETIC)
+
+        def payload(data: bytes, msgtype: str) -> bytes:  # ROS 1: a Header with its seq
+            return store1.serialize_ros1(_as_ros1(store1, store.deserialize_cdr(data, msgtype)),
+                                         msgtype)
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+        writer = Writer(Path(bag_path), version=9, storage_plugin=plugin)
+        payload = None
+    with writer as w:
+        conns = [w.add_connection(s[2], s[3], typestore=store1 if storage == "ros1" else store)
+                 for s in streams]
         pos = [0] * len(streams)
         for j, tn in zip(which[order].tolist(), times[order].tolist()):
-            w.write(conns[j], tn, streams[j][1][pos[j]])
+            data = streams[j][1][pos[j]]
+            w.write(conns[j], tn, data if payload is None else payload(data, streams[j][3]))
             pos[j] += 1
     if map_path is not None:
         q = lambda v: "[" + ", ".join(repr(float(x)) for x in v) + "]"  # noqa: E731

@@ -643,6 +643,7 @@ def demo(
 
 
 @app.command()
+@_ctrl_c_exits_130
 def convert(
     bag: Path = typer.Argument(..., help="A rosbag2 folder (MCAP or SQLite storage) or its .mcap file, or a ROS 1 .bag."),
     out: Path = typer.Option(..., "--out", "-o", help="The LOG_FORMAT.md log to write (.mcap)."),
@@ -663,7 +664,10 @@ def convert(
     except (bags.MapError, OSError) as exc:
         raise typer.BadParameter(str(exc), param_hint="--robot")
     try:
-        report = bags.convert(bag, out, bag_map, robot_values)
+        with _progress() as bar:
+            task = bar.add_task("reading the bag", total=None)
+            report = bags.convert(bag, out, bag_map, robot_values, progress=lambda done, total:
+                                  bar.update(task, completed=done, total=total))
     except (io.LogFormatError, bags.MapError, OSError) as exc:
         _error(f"error: {exc}")
         raise typer.Exit(EXIT_BAD_INPUT)

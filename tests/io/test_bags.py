@@ -24,9 +24,10 @@ STORE = get_typestore(Stores.ROS2_HUMBLE)
 def made(tmp_path_factory):
     """Both storages of the walk, with their map files."""
     d = tmp_path_factory.mktemp("bags")
-    for storage in ("mcap", "sqlite3"):
-        bags.write_bag(WALK, d / f"walk_{storage}", storage=storage, imu_rotation=Q_IMU,
-                       ft_rotation=Q_FT, ft_offset=OFFSET, map_path=d / f"map_{storage}.toml")
+    for storage in ("mcap", "sqlite3", "ros1"):
+        bags.write_bag(WALK, d / (f"walk_{storage}" + (".bag" if storage == "ros1" else "")),
+                       storage=storage, imu_rotation=Q_IMU, ft_rotation=Q_FT, ft_offset=OFFSET,
+                       map_path=d / f"map_{storage}.toml")
     return d
 
 
@@ -94,23 +95,25 @@ def test_the_vectorised_cdr_decoder_equals_rosbags_deserialiser():
 
 
 # ---- conversion ----------------------------------------------------------------------------
-@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3", "ros1"])
 def test_a_recorded_bag_converts_back_to_its_log(made, tmp_path, storage):
-    rep = bags.convert(made / f"walk_{storage}", tmp_path / "c.mcap", made / f"map_{storage}.toml")
+    bag = made / (f"walk_{storage}" + (".bag" if storage == "ros1" else ""))
+    rep = bags.convert(bag, tmp_path / "c.mcap", made / f"map_{storage}.toml")
     assert rep.messages == {"/plan": 3000, "/imu": 1200, "/ft/right": 3000, "/ft/left": 3000}
     _same_log(io.read_log(WALK), io.read_log(tmp_path / "c.mcap"))
 
 
-def test_the_converted_bag_gives_the_sample_logs_estimate(made, tmp_path):
+def test_the_converted_bags_give_the_sample_logs_estimate(made, tmp_path):
     from jaxest import pipeline
 
-    bags.convert(made / "walk_mcap", tmp_path / "c.mcap", made / "map_mcap.toml")
     ref = pipeline.filter_log(WALK, compilation_cache=False).estimate
-    got = pipeline.filter_log(tmp_path / "c.mcap", tmp_path / "e.mcap",
-                              compilation_cache=False).estimate
-    np.testing.assert_allclose(got.mean, ref.mean, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(got.P_diag, ref.P_diag, rtol=1e-9, atol=1e-15)
-    np.testing.assert_allclose(got.com_position, ref.com_position, rtol=1e-9, atol=1e-12)
+    for storage in ("sqlite3", "mcap"):
+        bags.convert(made / f"walk_{storage}", tmp_path / "c.mcap", made / "map_mcap.toml")
+        got = pipeline.filter_log(tmp_path / "c.mcap", tmp_path / "e.mcap",
+                                  compilation_cache=False).estimate
+        np.testing.assert_allclose(got.mean, ref.mean, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(got.P_diag, ref.P_diag, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(got.com_position, ref.com_position, rtol=1e-9, atol=1e-12)
     from jaxest import tables
 
     df = tables.load_estimate(tmp_path / "e.mcap")
