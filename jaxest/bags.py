@@ -441,24 +441,36 @@ def _wrench_arrays(bag: str, m: WrenchMap, raw: _Raw) -> dict[str, np.ndarray]:
 
 
 def _plan_from_texts(bag: str, topic: str, raw: _Raw) -> dict[str, np.ndarray]:
+    """The plan's arrays from its JSON messages, decoded a block at a time (a decoded plan
+    message is about 2 kB of Python objects)."""
     t = raw.receive_ns
     if (np.diff(t) <= 0).any():
         i = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
         raise io.LogFormatError(bag, "two plan messages share a receive time (one filter "
                                 "step per message needs strictly increasing times)", topic, i,
                                 int(t[i]))
-    objs, bad, reason = io._loads_all(raw.texts)
+    blocks = [_plan_block(bag, topic, raw.texts[s:s + _BATCH], t, s)
+              for s in range(0, len(raw.texts), _BATCH)]
+    return {"t_ns": t, **{k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}}
+
+
+def _plan_block(bag: str, topic: str, texts: list[str], t: np.ndarray, start: int
+                ) -> dict[str, np.ndarray]:
+    objs, bad, reason = io._loads_all(texts)
     if bad is not None:
-        raise io.LogFormatError(bag, f"not a jaxest.Plan: {reason}", topic, bad, int(t[bad]))
+        raise io.LogFormatError(bag, f"not a jaxest.Plan: {reason}", topic, start + bad,
+                                int(t[start + bad]))
     for i, o in enumerate(objs):
         if not isinstance(o, dict):
-            raise io.LogFormatError(bag, "not a jaxest.Plan JSON object", topic, i, int(t[i]))
-    out: dict[str, np.ndarray] = {"t_ns": t}
+            raise io.LogFormatError(bag, "not a jaxest.Plan JSON object", topic, start + i,
+                                    int(t[start + i]))
+    n = len(objs)
+    out: dict[str, np.ndarray] = {}
     for name, k in io.PLAN_FIELDS:
         vals = [o.get(name) for o in objs]
         try:
             a = np.asarray(vals, np.float64)
-            ok = a.shape == ((len(objs), k) if k else (len(objs),)) and np.isfinite(a).all()
+            ok = a.shape == ((n, k) if k else (n,)) and np.isfinite(a).all()
         except (TypeError, ValueError):
             ok = False
         if not ok:
@@ -471,11 +483,12 @@ def _plan_from_texts(bag: str, topic: str, raw: _Raw) -> dict[str, np.ndarray]:
                 if not good:
                     raise io.LogFormatError(
                         bag, f"expected {'an array of ' + str(k) if k else 'a'} finite "
-                        f"number{'s' if k else ''}, got {v!r}", topic, i, int(t[i]), name)
+                        f"number{'s' if k else ''}, got {v!r}", topic, start + i,
+                        int(t[start + i]), name)
         out[name] = a
-    sw = np.zeros(len(objs), bool)
-    shift = np.zeros((len(objs), 2))
-    yaw = np.zeros(len(objs))
+    sw = np.zeros(n, bool)
+    shift = np.zeros((n, 2))
+    yaw = np.zeros(n)
     for i, o in enumerate(objs):
         s = o.get("stance_switch")
         if s is None:
@@ -488,7 +501,8 @@ def _plan_from_texts(bag: str, topic: str, raw: _Raw) -> dict[str, np.ndarray]:
                 raise ValueError("non-finite")
         except (TypeError, ValueError, KeyError):
             raise io.LogFormatError(bag, f"expected null or {{'shift': [dx, dy], 'yaw': dphi}}"
-                                    f", got {s!r}", topic, i, int(t[i]), "stance_switch") from None
+                                    f", got {s!r}", topic, start + i, int(t[start + i]),
+                                    "stance_switch") from None
     out.update(switch=sw, switch_shift=shift, switch_yaw=yaw)
     return out
 
@@ -578,7 +592,7 @@ def convert(bag: str | os.PathLike, out: str | os.PathLike, bag_map: BagMap | st
     if len(wanted) < 1 + len(bag_map.ft) + (bag_map.plan_topic is not None):
         raise MapError(f"{bag_map.path}: one bag topic is mapped twice")
     raw = _read_topics(bag, wanted, progress)
-    plan = (_plan_from_texts(bag, bag_map.plan_topic, raw[bag_map.plan_topic])
+    plan = (_plan_from_texts(bag, bag_map.plan_topic, raw.pop(bag_map.plan_topic))
             if bag_map.plan_topic is not None else _plan_from_file(bag_map.plan_file))
     sensors = {"/imu": _imu_arrays(bag, bag_map.imu, raw[bag_map.imu.topic])}
     for side, w in bag_map.ft.items():
