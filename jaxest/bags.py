@@ -219,21 +219,30 @@ ROBOT_KEYS: dict[str, tuple[str, bool]] = {
 }
 
 
+#: Optional robot-file keys: the contact law of table F.2 (:data:`jaxest.io.CONTACT_ROBOT_KEYS`).
+CONTACT_KEYS: dict[str, tuple[str, bool]] = {
+    "c_cont": ("N/m", True), "d_cont": ("N s/m", True), "mu0": ("-", True)}
+
+
 def read_robot(path: str | os.PathLike) -> dict[str, float]:
     """Read and check a robot file: TOML with the keys of :data:`ROBOT_KEYS` (SI units: mass
     [kg], theta_V/theta_S the body's inertia about x and y at the COM [kg m^2], g [m/s^2], the
     sole's half-widths b1, b2 and lengths l1 (front), l2 (back) from E/F [m], the force sensor's
     offsets u, v, w from E/F [m]; thesis table F.1, figures B.5/B.6). Every key is required,
-    so that a robot is never half LOLA by accident. Returns the ``jaxest.robot`` values."""
+    so that a robot is never half LOLA by accident. Optional: the contact law's
+    :data:`CONTACT_KEYS` (table F.2's meaning: one planar contact point). Returns the
+    ``jaxest.robot`` values."""
     p = os.fspath(path)
     d = _toml(p)
-    _only(p, "top level", d, set(ROBOT_KEYS))
+    _only(p, "top level", d, set(ROBOT_KEYS) | set(CONTACT_KEYS))
     missing = [k for k in ROBOT_KEYS if k not in d]
     if missing:
         raise MapError(f"{p}: missing {missing} (every key of table F.1 is required: "
                        + ", ".join(f"{k} [{u}]" for k, (u, _) in ROBOT_KEYS.items()) + ")")
     out = {}
-    for k, (unit, positive) in ROBOT_KEYS.items():
+    for k, (unit, positive) in {**ROBOT_KEYS, **CONTACT_KEYS}.items():
+        if k not in d:
+            continue
         v = d[k]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise MapError(f"{p}: {k} must be a finite number [{unit}], got {v!r}")

@@ -88,6 +88,11 @@ LOLA_ROBOT: dict[str, float] = {
     "w": 0.038,
 }
 
+#: Optional ``jaxest.robot`` keys beyond LOG_FORMAT.md's (a reader may accept more): the
+#: contact law of thesis table F.2, stiffness ``c_cont`` [N/m], damping ``d_cont`` [N s/m]
+#: and friction coefficient ``mu0`` [-], each positive; absent keys keep table F.2's values.
+CONTACT_ROBOT_KEYS: tuple[str, ...] = ("c_cont", "d_cont", "mu0")
+
 Fields = tuple[tuple[str, int], ...]  # (field name, length); length 0 means a JSON number
 
 PLAN_FIELDS: Fields = (
@@ -1068,6 +1073,17 @@ def _robot(path: str, meta: Mapping[str, str] | None) -> tuple[dict[str, float],
                 field=key,
             )
         robot[key] = val
+    for key in CONTACT_ROBOT_KEYS:
+        if key in meta:
+            try:
+                val = float(meta[key])
+            except (TypeError, ValueError):
+                val = math.nan
+            if not (math.isfinite(val) and val > 0):
+                raise LogFormatError(
+                    path, f"metadata record 'jaxest.robot': value {meta[key]!r} is not a "
+                    "positive finite decimal number", field=key)
+            robot[key] = val
     return robot, tuple(missing)
 
 

@@ -120,9 +120,13 @@ def params_from_log(
     log: io.Log, source: str, config: E.EstimatorConfig, tuned: dict | None = None
 ) -> E.EstimatorParams:
     """Estimator parameters: the log's robot metadata (table F.1 for missing keys), contact
-    table F.2, and, if given, a tuned parameter file's values (see :func:`load_params`)."""
+    table F.2 (its stiffness, damping and friction from the robot metadata where given,
+    :data:`jaxest.io.CONTACT_ROBOT_KEYS`), and, if given, a tuned parameter file's values
+    (see :func:`load_params`)."""
     robot, _ = bparams.robot_from_metadata({k: str(v) for k, v in log.robot.items()})
-    params = E.default_params(source, config, bparams.BipedParams(robot, bparams.CONTACT))
+    contact = bparams.CONTACT._replace(**{k: np.float64(log.robot[k])
+                                          for k in io.CONTACT_ROBOT_KEYS if k in log.robot})
+    params = E.default_params(source, config, bparams.BipedParams(robot, contact))
     if not tuned:
         return params
     if "P0_diag" in tuned:

@@ -145,18 +145,29 @@ def test_receive_time_instead_of_header_stamp(made, tmp_path):
 
 
 def test_a_robot_file_goes_into_the_log(made, tmp_path):
+    from jaxest import pipeline
+    from jaxest.biped import estimator as E
+
     robot = tmp_path / "robot.toml"
-    values = {**io.LOLA_ROBOT, "mass": 42.5, "theta_S": 3.25, "l1": 0.2}
+    values = {**io.LOLA_ROBOT, "mass": 42.5, "theta_S": 3.25, "l1": 0.2, "c_cont": 4.5e5}
     robot.write_text("".join(f"{k} = {v!r}\n" for k, v in values.items()))
     rep = bags.convert(made / "walk_mcap", tmp_path / "c.mcap", made / "map_mcap.toml", robot)
     assert rep.warnings == ()
     lg = io.read_log(tmp_path / "c.mcap")
     assert lg.robot == values and lg.robot_missing == ()
+    biped = pipeline.params_from_log(lg, "SIM", E.EstimatorConfig.thesis()).biped
+    assert float(biped.robot.m) == 42.5 and float(biped.robot.l1) == 0.2
+    assert float(biped.contact.c_cont) == 4.5e5 and float(biped.contact.d_cont) == 2.4e3
+    robust = pipeline.params_from_log(lg, "SIM", E.EstimatorConfig()).biped  # two pads a point
+    assert float(robust.contact.c_cont) == 9.0e5 and float(robust.contact.d_cont) == 4.8e3
     robot.write_text("".join(f"{k} = {v!r}\n" for k, v in values.items() if k != "g"))
     with pytest.raises(bags.MapError, match=r"robot.toml: missing \['g'\]"):
         bags.read_robot(robot)
     robot.write_text("".join(f"{k} = {v!r}\n" for k, v in {**values, "mass": -1.0}.items()))
     with pytest.raises(bags.MapError, match=r"mass must be positive \[kg\]"):
+        bags.read_robot(robot)
+    robot.write_text("".join(f"{k} = {v!r}\n" for k, v in {**values, "k_cont": 1.0}.items()))
+    with pytest.raises(bags.MapError, match=r"unknown keys \['k_cont'\]"):
         bags.read_robot(robot)
 
 
