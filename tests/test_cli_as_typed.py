@@ -47,3 +47,29 @@ def test_demos_as_typed(work, jaxest_cli):
     assert "plot written" in r.stdout and (work / "demo" / "walk.png").exists()
     assert "| walk | dz_V |" in r.stdout
     # demo-core as typed: tests/test_cache.py
+
+
+def test_the_readmes_bag_quick_start_runs_as_printed(work, tmp_path, monkeypatch):
+    """The README's "bag -> estimate -> DataFrame -> plot" lines, as printed, on the bag of
+    the walk simulated above (after it: the default filter is compiled by then)."""
+    import re
+    import shutil
+    from pathlib import Path
+
+    import matplotlib
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text[text.index("### ROS bags in, Foxglove and pandas out"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 10
+    shutil.copytree(work / "walk_bag", tmp_path / "walk_bag")
+    shutil.copy(work / "map.toml", tmp_path / "walk_map.toml")
+    (tmp_path / "robot.toml").write_text("".join(f"{k} = {v!r}\n"
+                                                 for k, v in io.LOLA_ROBOT.items()))
+    monkeypatch.chdir(tmp_path)
+    matplotlib.use("Agg")
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    df = scope["df"]
+    assert df.shape[0] == 3000 and (tmp_path / "walk_estimate.mcap").exists()
+    assert abs(df["z_V"]).max() < 0.01  # a sensible estimate, not just a table

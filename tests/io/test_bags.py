@@ -3,7 +3,7 @@ topic names, header stamps, the IMU rotated by its mounting, the wrenches in the
 frames and signs) converts back to the sample log it was made from, and bad bags and maps are
 refused with located errors, writing nothing."""
 
-import shutil
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -104,13 +104,20 @@ def test_a_recorded_bag_converts_back_to_its_log(made, tmp_path, storage):
 
 
 def test_the_converted_bags_give_the_sample_logs_estimate(made, tmp_path):
+    """With the force-sensor model (KMS), so that the wrenches' frames and signs count; the
+    thesis's explicit Euler keeps the compilation short (the default estimator runs on a
+    converted bag in the README's quick-start, test_cli_as_typed.py)."""
     from jaxest import pipeline
+    from jaxest.biped import estimator as E
+    from jaxest.core.theta import with_settings
 
-    ref = pipeline.filter_log(WALK, compilation_cache=False).estimate
+    thesis = E.EstimatorConfig.thesis()
+    config = dataclasses.replace(thesis, model="KMS", theta=with_settings(thesis.theta, 0.0))
+    kw = dict(estimator=config, chunk=256, compilation_cache=False)
+    ref = pipeline.filter_log(WALK, **kw).estimate
     for storage in ("sqlite3", "mcap"):
         bags.convert(made / f"walk_{storage}", tmp_path / "c.mcap", made / "map_mcap.toml")
-        got = pipeline.filter_log(tmp_path / "c.mcap", tmp_path / "e.mcap",
-                                  compilation_cache=False).estimate
+        got = pipeline.filter_log(tmp_path / "c.mcap", tmp_path / "e.mcap", **kw).estimate
         np.testing.assert_allclose(got.mean, ref.mean, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(got.P_diag, ref.P_diag, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(got.com_position, ref.com_position, rtol=1e-9, atol=1e-12)
@@ -121,7 +128,7 @@ def test_the_converted_bags_give_the_sample_logs_estimate(made, tmp_path):
     np.testing.assert_array_equal(df["dz_S"].to_numpy(), got.mean[:, 10])
     np.testing.assert_array_equal(df["P_x_S"].to_numpy(), got.P_diag[:, 8])
     np.testing.assert_array_equal(df["vcom_z"].to_numpy(), got.com_velocity[:, 2])
-    assert {"force_x", "ground_left", "nis", "health_flags"} <= set(df.columns)
+    assert {"nis", "health_flags"} <= set(df.columns) and "force_x" not in df.columns
 
 
 def test_a_plan_table_beside_the_bag_replaces_the_plan_topic(made, tmp_path):
@@ -283,22 +290,3 @@ def test_the_bag_map_layout_is_the_documented_one(made):
     np.testing.assert_allclose(right.offset, OFFSET)
     assert m.source == "sim" and m.scenario == "walk" and m.plan_topic == "/jaxest/plan"
 
-
-def test_the_readmes_bag_quick_start_runs_as_printed(made, tmp_path, monkeypatch):
-    import re
-
-    import matplotlib
-
-    text = (ROOT / "README.md").read_text()
-    section = text[text.index("### ROS bags in, Foxglove and pandas out"):]
-    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
-    assert len(code.strip().splitlines()) <= 10
-    shutil.copytree(made / "walk_mcap", tmp_path / "walk_bag")
-    shutil.copy(made / "map_mcap.toml", tmp_path / "walk_map.toml")
-    (tmp_path / "robot.toml").write_text("".join(f"{k} = {v!r}\n"
-                                                 for k, v in io.LOLA_ROBOT.items()))
-    monkeypatch.chdir(tmp_path)
-    matplotlib.use("Agg")
-    scope: dict = {}
-    exec(compile(code, "README.md", "exec"), scope)
-    assert scope["df"].shape[0] == 3000 and (tmp_path / "walk_estimate.mcap").exists()
