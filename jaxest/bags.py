@@ -605,9 +605,6 @@ def convert(bag: str | os.PathLike, out: str | os.PathLike, bag_map: BagMap | st
             if bag_map.plan_topic is not None else _plan_from_file(bag_map.plan_file))
     sensors = {"/imu": _imu_arrays(bag, bag_map.imu, raw[bag_map.imu.topic])}
     for side, w in bag_map.ft.items():
-        if (raw[w.topic].decoded.stamp_ns is None) and w.time == "header":
-            raise io.LogFormatError(bag, "geometry_msgs/msg/Wrench has no header.stamp: set "
-                                    f"time = 'receive' in [ft.{side}]", w.topic)
         sensors[f"/ft/{side}"] = _wrench_arrays(bag, w, raw[w.topic])
     warnings = []
     if robot is None:

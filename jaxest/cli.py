@@ -647,8 +647,8 @@ def demo(
 def convert(
     bag: Path = typer.Argument(..., help="A rosbag2 folder (MCAP or SQLite storage) or its .mcap file, or a ROS 1 .bag."),
     out: Path = typer.Option(..., "--out", "-o", help="The LOG_FORMAT.md log to write (.mcap)."),
-    map_file: Path = typer.Option(..., "--map", help="Map file (TOML): the bag's topics for the plan, IMU and foot wrenches, header.stamp or receive time, each sensor's frame and transform (README, 'ROS bags in')."),
-    robot: Optional[Path] = typer.Option(None, "--robot", help="Robot file (TOML, SI units: mass, theta_V, theta_S, g, b1, b2, l1, l2, u, v, w) written into the log's jaxest.robot metadata; default LOLA's (thesis table F.1)."),
+    map_file: Path = typer.Option(..., "--map", help="Map file (TOML): the bag's topics for the plan, IMU and foot wrenches, header.stamp or receive time, each sensor's frame and transform (docs/bring_your_own_robot.md)."),
+    robot: Optional[Path] = typer.Option(None, "--robot", help="Robot file (TOML, SI units: mass, theta_V, theta_S, g, b1, b2, l1, l2, u, v, w of table F.1; optionally c_cont, d_cont, mu0 of table F.2) written into the log's jaxest.robot metadata; default LOLA's."),
 ) -> None:
     """Convert a ROS bag into a LOG_FORMAT.md log that `jaxest filter` reads."""
     from jaxest import bags, io
