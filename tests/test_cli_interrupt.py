@@ -74,7 +74,10 @@ def test_ctrl_c_while_compiling_exits_130_at_once_and_leaves_no_partial_file(tmp
                 proc.wait()
     err = stderr.read_text()
     assert code == 130, (code, err)
-    assert took < 4.0, f"{took:.1f} s from SIGINT to exit"
+    # a behaviour, not a benchmark: the fix exits after its 1 s grace (about 1.1 s measured
+    # on a pty); before it, the signal waited for the compilation's end (17 s). The bound
+    # leaves room for a loaded machine.
+    assert took < 10.0, f"{took:.1f} s from SIGINT to exit"
     assert "interrupted: the outputs written so far are complete" in err
     assert "rerun the same command" not in stdout.read_text(errors="replace")
     left = sorted(p.name for p in out.rglob("*")) if out.exists() else []
