@@ -65,6 +65,7 @@ __all__ = [
     "Truth",
     "atomic_path",
     "read_log",
+    "read_topics",
     "write_estimate",
     "write_log",
 ]
@@ -1782,3 +1783,29 @@ def write_estimate(
         compression,
         1 << 20,
     )
+
+
+def read_topics(path: str | os.PathLike, topics: Sequence[str]) -> dict:
+    """Read JSON topics of an output file (``/estimate`` and friends) into arrays.
+
+    Returns ``{topic: {"t_ns": (T,) int64, field: (T, ...) float64}}`` for the topics present.
+    Raises :class:`jaxest.io.LogFormatError` for a file that is not a readable MCAP file.
+    """
+    from mcap.reader import make_reader
+
+    rows: dict = {t: [] for t in topics}
+    times: dict = {t: [] for t in topics}
+    try:
+        with open(path, "rb") as fh:
+            for _, channel, message in make_reader(fh).iter_messages(topics=list(topics)):
+                rows[channel.topic].append(json.loads(message.data))
+                times[channel.topic].append(message.log_time)
+    except Exception as exc:  # the mcap reader raises many types for a broken file
+        raise LogFormatError(str(path), f"cannot read MCAP file ({type(exc).__name__}: {exc})") from exc
+    out = {}
+    for t in topics:
+        if not rows[t]:
+            continue
+        fields = {k: np.asarray([r[k] for r in rows[t]], dtype=np.float64) for k in rows[t][0]}
+        out[t] = {"t_ns": np.asarray(times[t], dtype=np.int64), **fields}
+    return out

@@ -500,30 +500,7 @@ def health_metadata(est: LogEstimate, log: io.Log) -> dict:
     return {"jaxest.health": rec}
 
 
-def read_topics(path: str | Path, topics: Sequence[str]) -> dict:
-    """Read JSON topics of an output file (``/estimate`` and friends) into arrays.
-
-    Returns ``{topic: {"t_ns": (T,) int64, field: (T, ...) float64}}`` for the topics present.
-    Raises :class:`jaxest.io.LogFormatError` for a file that is not a readable MCAP file.
-    """
-    from mcap.reader import make_reader
-
-    rows: dict = {t: [] for t in topics}
-    times: dict = {t: [] for t in topics}
-    try:
-        with open(path, "rb") as fh:
-            for _, channel, message in make_reader(fh).iter_messages(topics=list(topics)):
-                rows[channel.topic].append(json.loads(message.data))
-                times[channel.topic].append(message.log_time)
-    except Exception as exc:  # the mcap reader raises many types for a broken file
-        raise io.LogFormatError(str(path), f"cannot read MCAP file ({type(exc).__name__}: {exc})") from exc
-    out = {}
-    for t in topics:
-        if not rows[t]:
-            continue
-        fields = {k: np.asarray([r[k] for r in rows[t]], dtype=np.float64) for k in rows[t][0]}
-        out[t] = {"t_ns": np.asarray(times[t], dtype=np.int64), **fields}
-    return out
+read_topics = io.read_topics  # its home was here
 
 
 class Filtered(NamedTuple):

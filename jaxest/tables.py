@@ -94,9 +94,7 @@ def load_estimate(path: str | os.PathLike):
     """An estimate file of ``jaxest filter`` as a pandas DataFrame (module docstring's
     columns; index ``t`` [s] since the first step). Raises :class:`jaxest.io.LogFormatError`
     for a file without ``/estimate``."""
-    from jaxest.pipeline import read_topics
-
-    topics = read_topics(path, _TOPICS)
+    topics = io.read_topics(path, _TOPICS)
     if "/estimate" not in topics:
         raise io.LogFormatError(os.fspath(path), "no /estimate messages (is it an output of "
                                 "jaxest filter?)", "/estimate")
