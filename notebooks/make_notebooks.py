@@ -135,6 +135,17 @@ print("estimate:", est.mean.shape, "| Newton iterations per step: max", int(est.
       "| all converged:", bool(est.converged.all()))
 print(f"log-likelihood per observed component: {est.log_likelihood.sum() / est.dof.sum():.3f}")"""),
 ("md", """\
+The same in one call, as `jaxest filter` runs it (`jaxest.filter_log`: the log's own preset,
+`estimator=`, `params=` and any `EstimatorConfig` field as options). Its `.frame()` is the
+estimate as a pandas DataFrame: time index `t` [s], one named column per state, variance, COM
+coordinate and health figure (units: `docs/bring_your_own_robot.md`); `jaxest.load_estimate`
+reads the same table from a file that `jaxest filter` wrote."""),
+("code", """\
+run = jaxest.filter_log(path)
+print("largest difference to the step-by-step estimate:", np.abs(run.estimate.mean - est.mean).max())
+df = run.frame()
+df[["z_V", "z_S", "dz_V", "dz_S", "com_z", "nis"]].describe()"""),
+("md", """\
 ## 4. Compare with the truth
 
 `pipeline.truth_errors` gives every state's RMSE over the whole log against `/truth`
