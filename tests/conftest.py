@@ -32,22 +32,6 @@ if Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).is_dir():  # entries a stopped 
     _cache.repair(Path(os.environ["JAX_COMPILATION_CACHE_DIR"]))
 
 
-#: The modules that take longest (cold cache, 2 cores), longest first. The two test workers
-#: take whole modules (``--dist loadscope``) in collection order; run alphabetically, the
-#: longest ones came last and one worker finished minutes before the other. Longest first
-#: keeps the two busy to the end.
-LONGEST_FIRST = (
-    "test_notebooks.py", "test_cli_as_typed.py", "test_simulate.py", "test_cli_as_typed_tune.py",
-    "test_contact.py", "test_dynamics.py", "test_robust.py", "test_theta.py", "test_cache.py",
-    "test_cli_interrupt.py", "test_bags.py", "test_findings.py", "test_imu.py",
-)
-
-
-def pytest_collection_modifyitems(session, config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(Path(str(item.fspath)).name, len(rank)))  # stable
-
-
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
     yield
