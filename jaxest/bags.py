@@ -48,7 +48,6 @@ This module imports numpy and ``rosbags`` (and pandas for a plan table); never J
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import tomllib
@@ -258,7 +257,7 @@ def read_robot(path: str | os.PathLike) -> dict[str, float]:
 class _Raw(NamedTuple):
     receive_ns: np.ndarray  # (n,) int64
     decoded: cdr.Decoded | None  # sensors
-    texts: list[str] | None  # the plan's String messages
+    texts: list[bytes] | None  # the plan's String messages, UTF-8
 
 
 def _connections(reader: Any, bag: str, topic: str, types: tuple[str, ...]) -> list:
@@ -286,7 +285,7 @@ def _decode(reader: Any, bag: str, topic: str, msgtype: str, cdr_ok: bool, datas
         out = []
         for i, d in enumerate(datas):
             try:
-                out.append(str(reader.deserialize(d, msgtype).data) if not cdr_ok
+                out.append(str(reader.deserialize(d, msgtype).data).encode() if not cdr_ok
                            else _cdr_string(d))
             except Exception as exc:
                 raise io.LogFormatError(bag, f"not a valid {msgtype} ({exc})", topic, start + i,
@@ -303,13 +302,14 @@ def _decode(reader: Any, bag: str, topic: str, msgtype: str, cdr_ok: bool, datas
                                 topic, start + i, times[i]) from None
 
 
-def _cdr_string(d: bytes | memoryview) -> str:
+def _cdr_string(d: bytes | memoryview) -> bytes:
+    """The UTF-8 bytes of a CDR ``std_msgs/msg/String``."""
     if bytes(d[:2]) != b"\x00\x01" or len(d) < 9:
         raise ValueError("not little-endian CDR")
     n = int.from_bytes(d[4:8], "little")
     if n < 1 or 8 + n > len(d) or d[8 + n - 1] != 0:
         raise ValueError("bad string length")
-    return bytes(d[8:8 + n - 1]).decode("utf-8")
+    return bytes(d[8:8 + n - 1])
 
 
 def _concat(parts: list) -> cdr.Decoded | list[str]:
@@ -450,69 +450,29 @@ def _wrench_arrays(bag: str, m: WrenchMap, raw: _Raw) -> dict[str, np.ndarray]:
 
 
 def _plan_from_texts(bag: str, topic: str, raw: _Raw) -> dict[str, np.ndarray]:
-    """The plan's arrays from its JSON messages, decoded a block at a time (a decoded plan
-    message is about 2 kB of Python objects)."""
+    """The plan's arrays from its ``jaxest.Plan`` JSON messages, decoded and checked by the
+    log reader's own decoder a block at a time (a decoded plan message is about 2 kB of
+    Python objects); its errors name the bag's topic."""
     t = raw.receive_ns
     if (np.diff(t) <= 0).any():
         i = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
         raise io.LogFormatError(bag, "two plan messages share a receive time (one filter "
                                 "step per message needs strictly increasing times)", topic, i,
                                 int(t[i]))
-    blocks = [_plan_block(bag, topic, raw.texts[s:s + _BATCH], t, s)
-              for s in range(0, len(raw.texts), _BATCH)]
-    return {"t_ns": t, **{k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}}
-
-
-def _plan_block(bag: str, topic: str, texts: list[str], t: np.ndarray, start: int
-                ) -> dict[str, np.ndarray]:
-    objs, bad, reason = io._loads_all(texts)
-    if bad is not None:
-        raise io.LogFormatError(bag, f"not a jaxest.Plan: {reason}", topic, start + bad,
-                                int(t[start + bad]))
-    for i, o in enumerate(objs):
-        if not isinstance(o, dict):
-            raise io.LogFormatError(bag, "not a jaxest.Plan JSON object", topic, start + i,
-                                    int(t[start + i]))
-    n = len(objs)
-    out: dict[str, np.ndarray] = {}
-    for name, k in io.PLAN_FIELDS:
-        vals = [o.get(name) for o in objs]
+    blocks = []
+    for s in range(0, len(raw.texts), _BATCH):
         try:
-            a = np.asarray(vals, np.float64)
-            ok = a.shape == ((n, k) if k else (n,)) and np.isfinite(a).all()
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            for i, v in enumerate(vals):
-                good = (isinstance(v, list) and len(v) == k if k else not isinstance(v, list))
-                try:
-                    good = good and bool(np.isfinite(np.asarray(v, np.float64)).all())
-                except (TypeError, ValueError):
-                    good = False
-                if not good:
-                    raise io.LogFormatError(
-                        bag, f"expected {'an array of ' + str(k) if k else 'a'} finite "
-                        f"number{'s' if k else ''}, got {v!r}", topic, start + i,
-                        int(t[start + i]), name)
-        out[name] = a
-    sw = np.zeros(n, bool)
-    shift = np.zeros((n, 2))
-    yaw = np.zeros(n)
-    for i, o in enumerate(objs):
-        s = o.get("stance_switch")
-        if s is None:
-            continue
-        try:
-            shift[i] = np.asarray(s["shift"], np.float64).reshape(2)
-            yaw[i] = float(s["yaw"])
-            sw[i] = np.isfinite(shift[i]).all() and math.isfinite(yaw[i])
-            if not sw[i]:
-                raise ValueError("non-finite")
-        except (TypeError, ValueError, KeyError):
-            raise io.LogFormatError(bag, f"expected null or {{'shift': [dx, dy], 'yaw': dphi}}"
-                                    f", got {s!r}", topic, start + i, int(t[start + i]),
-                                    "stance_switch") from None
-    out.update(switch=sw, switch_shift=shift, switch_yaw=yaw)
+            blocks.append(io._json_block(bag, io._SPECS["/plan"], t[s:s + _BATCH],
+                                         raw.texts[s:s + _BATCH], s, suspect=True))
+        except io.LogFormatError as e:
+            raise io.LogFormatError(bag, e.reason, topic, e.index, e.log_time_ns,
+                                    e.field) from None
+    out = {"t_ns": t}
+    for name, _k in io.PLAN_FIELDS:
+        out[name] = np.concatenate([b.cols[name] for b in blocks])
+    out["switch"] = np.concatenate([b.switch for b in blocks])
+    out["switch_shift"] = np.concatenate([b.shift for b in blocks])
+    out["switch_yaw"] = np.concatenate([b.yaw for b in blocks])
     return out
 
 
@@ -644,10 +604,10 @@ def _log_messages(path: str) -> dict[str, tuple[np.ndarray, list]]:
     return {k: (np.asarray(t, np.int64), v) for k, (t, v) in out.items()}
 
 
-def _floats(objs: list[bytes], name: str, k: int) -> np.ndarray:
-    rows = [json.loads(o)[name] for o in objs]
-    return np.asarray([[np.nan] * k if r is None else [np.nan if v is None else v for v in r]
-                       for r in rows], np.float64)
+def _floats(objs: list[dict], name: str, k: int) -> np.ndarray:
+    """(n, k) field ``name`` of decoded JSON messages, null as NaN."""
+    return np.asarray([[np.nan] * k if o[name] is None else
+                       [np.nan if v is None else v for v in o[name]] for o in objs], np.float64)
 
 
 def _as_ros1(store1: Any, msg: Any) -> Any:
@@ -686,7 +646,7 @@ def write_bag(log_path: str | os.PathLike, bag_path: str | os.PathLike, *,
     streams.append((t, [store.serialize_cdr(store.types[PLAN_TYPE](o.decode()), PLAN_TYPE)
                         for o in objs], BAG_TOPICS["/plan"], PLAN_TYPE))
     Rm = rotations.matrix(np.asarray(imu_rotation, np.float64))
-    t, objs = msgs["/imu"]
+    t, objs = msgs["/imu"][0], io._loads_all(msgs["/imu"][1])[0]
     fields = {"orientation": rotations.multiply(_floats(objs, "orientation", 4),
                                        np.asarray(imu_rotation, np.float64)),
               "angular_velocity": _floats(objs, "angular_velocity", 3) @ Rm,
@@ -698,7 +658,7 @@ def write_bag(log_path: str | os.PathLike, bag_path: str | os.PathLike, *,
     for topic in ("/ft/right", "/ft/left"):
         if topic not in msgs:
             continue
-        t, objs = msgs[topic]
+        t, objs = msgs[topic][0], io._loads_all(msgs[topic][1])[0]
         force, torque = _floats(objs, "force", 3), _floats(objs, "torque", 3)
         fields = {"force": -force @ Rf, "torque": -(torque - np.cross(off, force)) @ Rf}
         streams.append((t + latency_ns, cdr.encode(WRENCH_TYPES[0], fields, t, BAG_FRAMES[topic]),

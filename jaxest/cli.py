@@ -292,17 +292,13 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
     from jaxest.biped import estimator as E
     from jaxest.core.notch import parse_notch
     from jaxest.core.theta import with_settings
+    from jaxest.pipeline import base_config
 
     fitted = (tuned or {}).get("config")
-    if estimator is not None:
-        base = E.ESTIMATORS[estimator.value]
-    elif fitted is not None:
-        try:
-            base = E.config_from_dict(fitted)
-        except (TypeError, ValueError) as exc:
-            raise typer.BadParameter(f"{params_path}: its config: {exc}", param_hint="--params")
-    else:
-        base = E.ESTIMATORS["robust"]
+    try:
+        base = base_config(estimator.value if estimator is not None else None, tuned)
+    except ValueError as exc:
+        raise typer.BadParameter(f"{params_path}: its config: {exc}", param_hint="--params")
     kw = {}
     if model is not None:
         kw["model"] = model.value

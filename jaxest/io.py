@@ -879,23 +879,12 @@ def _cdr_block(
     message by message with ``decode`` where a message falls outside its fixed layouts."""
     from jaxest import cdr
 
-    fast = cdr.decode(schema_name, datas)
-    if fast is not None:
-        cols = {name: fast.fields[name] for name, _ in spec.fields}
-        valid = np.isfinite(np.concatenate(list(cols.values()), axis=1)).all(axis=1)
-        return _Block(t, cols, valid, None, None, None)
-    rows = []
-    for i, d in enumerate(datas):
+    dec = cdr.decode(schema_name, datas)
+    if dec is None:
         try:
-            m = decode(d)
-            if spec.topic == "/imu":
-                q, w, a = m.orientation, m.angular_velocity, m.linear_acceleration
-                rows.append((q.x, q.y, q.z, q.w, w.x, w.y, w.z, a.x, a.y, a.z))
-            else:
-                wr = m.wrench if schema_name.endswith("WrenchStamped") else m
-                fo, to = wr.force, wr.torque
-                rows.append((fo.x, fo.y, fo.z, to.x, to.y, to.z))
+            dec = cdr.decode_slow(schema_name, datas, decode)
         except Exception as exc:
+            i = getattr(exc, "index", 0)
             raise LogFormatError(
                 path,
                 f"message is not valid CDR for {schema_name} ({type(exc).__name__}: {exc})",
@@ -903,12 +892,9 @@ def _cdr_block(
                 start + i,
                 int(t[i]),
             ) from exc
-    arr = np.asarray(rows, dtype=np.float64).reshape(len(rows), -1)
-    cols, j = {}, 0
-    for name, k in spec.fields:
-        cols[name] = arr[:, j : j + k]
-        j += k
-    return _Block(t, cols, np.isfinite(arr).all(axis=1), None, None, None)
+    cols = {name: dec.fields[name] for name, _ in spec.fields}
+    valid = np.isfinite(np.concatenate(list(cols.values()), axis=1)).all(axis=1)
+    return _Block(t, cols, valid, None, None, None)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1054,38 +1040,26 @@ def _plan_gap_warnings(t_ns: np.ndarray) -> list[str]:
 
 
 def _robot(path: str, meta: Mapping[str, str] | None) -> tuple[dict[str, float], tuple[str, ...]]:
-    """``jaxest.robot`` -> floats, LOLA table F.1 for missing keys; raises on a bad value."""
+    """``jaxest.robot`` -> floats, LOLA table F.1 for missing keys, the optional contact keys
+    where given; raises on a bad value."""
     meta = meta or {}
-    robot, missing = {}, []
-    for key, default in LOLA_ROBOT.items():
-        if key not in meta:
-            robot[key] = default
-            missing.append(key)
-            continue
+
+    def value(key: str, positive: bool) -> float:
         try:
             val = float(meta[key])
         except (TypeError, ValueError):
             val = math.nan
-        if not math.isfinite(val):
-            raise LogFormatError(
-                path,
-                f"metadata record 'jaxest.robot': value {meta[key]!r} is not a finite decimal "
-                "number",
-                field=key,
-            )
-        robot[key] = val
-    for key in CONTACT_ROBOT_KEYS:
-        if key in meta:
-            try:
-                val = float(meta[key])
-            except (TypeError, ValueError):
-                val = math.nan
-            if not (math.isfinite(val) and val > 0):
-                raise LogFormatError(
-                    path, f"metadata record 'jaxest.robot': value {meta[key]!r} is not a "
-                    "positive finite decimal number", field=key)
-            robot[key] = val
-    return robot, tuple(missing)
+        if not math.isfinite(val) or (positive and val <= 0):
+            kind = "positive finite" if positive else "finite"
+            raise LogFormatError(path, f"metadata record 'jaxest.robot': value {meta[key]!r} "
+                                 f"is not a {kind} decimal number", field=key)
+        return val
+
+    robot = {key: value(key, False) if key in meta else default
+             for key, default in LOLA_ROBOT.items()}
+    missing = tuple(key for key in LOLA_ROBOT if key not in meta)
+    robot.update({key: value(key, True) for key in CONTACT_ROBOT_KEYS if key in meta})
+    return robot, missing
 
 
 def _log_meta(path: str, meta: Mapping[str, str] | None) -> tuple[str | None, str | None]:

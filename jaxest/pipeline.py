@@ -503,6 +503,23 @@ def health_metadata(est: LogEstimate, log: io.Log) -> dict:
 read_topics = io.read_topics  # its home was here
 
 
+def base_config(estimator: str | None, tuned: dict | None = None) -> E.EstimatorConfig:
+    """The estimator a run starts from: the named one ("robust", "thesis"), else the tuned
+    file's own configuration (what it was fitted with), else robust. Raises ``ValueError``
+    for an unknown name or a tuned file's bad configuration."""
+    if estimator is not None:
+        if estimator not in E.ESTIMATORS:
+            raise ValueError(f"estimator must be one of {sorted(E.ESTIMATORS)}, got {estimator!r}")
+        return E.ESTIMATORS[estimator]
+    fitted = (tuned or {}).get("config")
+    if fitted is not None:
+        try:
+            return E.config_from_dict(fitted)
+        except TypeError as exc:
+            raise ValueError(str(exc)) from exc
+    return E.ESTIMATORS["robust"]
+
+
 class Filtered(NamedTuple):
     """What :func:`filter_log` returns: the log read, its estimate, the estimator run."""
 
@@ -551,16 +568,8 @@ def filter_log(
 
     tuned = load_params(params) if isinstance(params, (str, Path)) else params
     batch.check_tuned(tuned, str(params))
-    if isinstance(estimator, E.EstimatorConfig):
-        config = estimator
-    elif estimator is not None:
-        if estimator not in E.ESTIMATORS:
-            raise ValueError(f"estimator must be one of {sorted(E.ESTIMATORS)}, got {estimator!r}")
-        config = E.ESTIMATORS[estimator]
-    elif tuned and tuned.get("config") is not None:
-        config = E.config_from_dict(tuned["config"])
-    else:
-        config = E.ESTIMATORS["robust"]
+    config = estimator if isinstance(estimator, E.EstimatorConfig) else \
+        base_config(estimator, tuned)
     config = dataclasses.replace(config, **settings)
     log = io.read_log(path, require_ft=config.model == "KMS")
     source = source_preset(log, preset)
