@@ -45,7 +45,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import math
 import os
 import threading
 import time
@@ -84,7 +83,7 @@ class Settings(NamedTuple):
 
     config: E.EstimatorConfig
     preset: str | None = None  # "SIM" | "REAL" | None (each log's source)
-    tuned: dict | None = None  # a parameter file's contents (pipeline.load_params)
+    tuned: dict | None = None  # a parameter file's contents (jaxest.tuned.read)
     smooth: bool = False
     max_hold: float | None = io.DROPOUT_S
     health: H.HealthConfig = H.HealthConfig()
@@ -120,23 +119,6 @@ def settings_fingerprint(settings: Settings) -> str:
             json.dumps(settings.tuned, sort_keys=True).encode()).hexdigest(),
     }
     return hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
-
-
-def check_tuned(tuned: dict | None, source: str = "parameter file") -> None:
-    """Refuse a parameter file whose ``Q_diag``, ``R_diag`` or ``P0_diag`` holds a value that is
-    not a positive finite number (a negative variance turns every estimate into NaN).
-
-    Raises:
-        ValueError: naming the key, the index and the value.
-    """
-    for key in ("Q_diag", "R_diag", "P0_diag"):
-        values = (tuned or {}).get(key)
-        if values is None:
-            continue
-        for i, v in enumerate(values):
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf
-            if not ok:
-                raise ValueError(f"{source}: {key}[{i}] = {v!r} is not a positive finite variance")
 
 
 def input_fingerprint(path: str | os.PathLike) -> dict[str, str]:

@@ -335,11 +335,10 @@ def _load_params(params: Path | None) -> dict | None:
     """A tuned-parameter file's contents, checked (usage error naming the entry)."""
     if params is None:
         return None
-    from jaxest import batch, pipeline
+    from jaxest import tuned as tuned_file
 
     try:
-        tuned = pipeline.load_params(params)
-        batch.check_tuned(tuned, str(params))
+        tuned = tuned_file.read(params)
     except (OSError, ValueError) as exc:
         raise typer.BadParameter(str(exc), param_hint="--params")
     return tuned
@@ -459,7 +458,6 @@ def evaluate(
 
     from jaxest import evaluation, io, pipeline
     from jaxest.biped import estimator as E
-    from tuning.output import write_json_atomic
 
     tuned = _load_params(params)
     config = _estimator_config(estimator, tuned, model=model, meas=meas, theta=theta,
@@ -490,8 +488,8 @@ def evaluate(
             bar.update(task, advance=1, description="evaluating")
     typer.echo(evaluation.markdown(results))
     if json_out is not None:
-        write_json_atomic(json_out, {"estimator": E.config_to_dict(config), "parameters": name,
-                                     "logs": results})
+        io.write_json(json_out, {"estimator": E.config_to_dict(config), "parameters": name,
+                                 "logs": results})
         typer.echo(f"\nwrote {json_out}")
     if len(loaded) < len(logs):
         raise typer.Exit(EXIT_BAD_INPUT)

@@ -67,6 +67,7 @@ __all__ = [
     "read_log",
     "read_topics",
     "write_estimate",
+    "write_json",
     "write_log",
 ]
 
@@ -1300,6 +1301,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
             os.fsync(dfd)
         finally:
             os.close(dfd)
+
+
+def write_json(path: str | os.PathLike, data: Any) -> None:
+    """Write ``data`` as indented JSON (a trailing newline; no NaN or Infinity, which JSON
+    has not) to ``path`` atomically (:func:`atomic_path`), making its folder if needed."""
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"  # before any file is made
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
 
 
 def _dumps(obj: Any) -> bytes:

@@ -11,7 +11,6 @@ smoother runs backwards over the same chunks).
 from __future__ import annotations
 
 import functools
-import json
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -20,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxest import cache, foxglove, io
+from jaxest import tuned as tuned_file
 from jaxest.biped import estimator as E
 from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
@@ -144,15 +144,8 @@ def params_from_log(
     return params
 
 
-def load_params(path: str | Path) -> dict:
-    """Read a tuned-parameter JSON file (written by ``jaxest tune``): a dict with at least
-    ``Q_diag`` and ``R_diag`` lists and a ``version``."""
-    with open(path) as fh:
-        data = json.load(fh)
-    for key in ("Q_diag", "R_diag"):
-        if key not in data:
-            raise ValueError(f"{path}: parameter file has no {key!r}")
-    return data
+load_params = tuned_file.read
+"""Read a tuned-parameter file (written by ``jaxest tune``), checked (:func:`jaxest.tuned.read`)."""
 
 
 def noise_for(source: str, config: E.EstimatorConfig, tuned: dict | None = None) -> Noise:
@@ -561,13 +554,11 @@ def filter_log(
     """
     import dataclasses
 
-    from jaxest import batch
-
     if compilation_cache and cache.programs_dir() is None and not jax.config.jax_compilation_cache_dir:
         cache.enable_compilation_cache()
 
-    tuned = load_params(params) if isinstance(params, (str, Path)) else params
-    batch.check_tuned(tuned, str(params))
+    tuned = load_params(params) if isinstance(params, (str, Path)) else (
+        None if params is None else tuned_file.check(params, "params"))
     config = estimator if isinstance(estimator, E.EstimatorConfig) else \
         base_config(estimator, tuned)
     config = dataclasses.replace(config, **settings)

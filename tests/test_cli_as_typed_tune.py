@@ -13,7 +13,6 @@ import pytest
 
 from jaxest import pipeline
 from jaxest.biped import estimator as E
-from tuning import output
 
 
 def test_tune_then_filter_with_the_file_as_typed(tmp_path, jaxest_cli):
@@ -38,6 +37,5 @@ def test_tune_then_filter_with_the_file_as_typed(tmp_path, jaxest_cli):
     noise = pipeline.noise_for("SIM", config, tuned)
     assert noise.Q.shape == (12, 12) and noise.R.shape == (12, 12)
     assert not np.allclose(np.diagonal(noise.Q), np.diagonal(E.noise_preset("SIM", config).Q))
-    assert output.read_params(tmp_path / "tuned.json")["R_diag"] == tuned["R_diag"]
     with pytest.raises(ValueError):  # another estimator refuses it
         pipeline.noise_for("SIM", E.EstimatorConfig(), tuned)

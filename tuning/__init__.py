@@ -28,7 +28,8 @@ from tuning.objectives import (
     truth_objective,
     valid_mask,
 )
-from tuning.output import read_params, save_params
+from jaxest.tuned import read as read_params
+from tuning.output import save_params
 from tuning.params import (
     Bounds,
     CovParam,

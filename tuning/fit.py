@@ -24,7 +24,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import tempfile
 import time
 from typing import Any, Callable, NamedTuple
 
@@ -33,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxest import cache
+from jaxest import cache, io
 from jaxest.core.types import PyTree
 from tuning.objectives import Batch, take
 
@@ -143,17 +142,9 @@ def minibatch_indices(key: jax.Array, step: int, n_logs: int, batch_size: int) -
 
 # --------------------------------------------------------------------------- checkpoints
 def _atomic_savez(path: str, arrays: dict) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp.npz")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with io.atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
 
 
 def save_checkpoint(path: str, state: dict) -> None:

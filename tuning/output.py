@@ -1,43 +1,20 @@
-"""The tuned-parameter file: readable, versioned JSON, written atomically.
-
-Format (``"version": 1``)::
-
-    {
-      "version": 1,
-      "format": "jaxest.tuned_params",
-      "config": {"model": "KON", "meas": "FULL", "external_force": false, "n": 12, "m": 12,
-                 ...},                          # what the file was fitted for
-      "Q_diag": [n floats], "R_diag": [m floats],   # always (read by jaxest.pipeline)
-      "Q_full": [[n x n]], "R_full": [[m x m]],     # Cholesky parameterisation only
-      "P0_diag": [n floats],                        # only if P0 was fitted
-      "model_multipliers": {"c_cont": 1.2, ...},    # only if model parameters were fitted
-      "model_paths": {"c_cont": "biped.contact.c_cont", ...},
-      "parameterisation": {"Q": {...}, "R": {...}, "P0": {...} | null, "model": {...}},
-      "fitted_on": {"train": [...], "val": [...], "objective": "nll", "steps": 200,
-                    "initial_train_loss": ..., "final_train_loss": ..., "initial_val_loss": ...,
-                    "final_val_loss": ..., "best_loss": ..., "best_step": ...,
-                    "seconds_per_step": ..., "date": "2025-...Z"}
-    }
-
-Units are SI, in the order of the state / measurement vector. ``jaxest.pipeline.load_params``
-and ``noise_for`` read ``Q_diag``, ``R_diag`` (and ``params_from_log`` ``P0_diag``).
+"""Writing the tuned-parameter file from a fit: what :func:`save_params` records of the
+parameterisation and the fit. The format itself, its checks, its reader and its atomic
+writer are :mod:`jaxest.tuned` (one definition for every path that reads or writes one).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import os
-import tempfile
-from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 import jaxest
+from jaxest import tuned as tuned_file
+from jaxest.tuned import VERSION
 from tuning.params import Parameterization, Theta
-
-VERSION = 1
 
 
 def _jsonable(x: Any) -> Any:
@@ -52,23 +29,6 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
-    """Write ``data`` as indented JSON via a temporary file in the same folder + os.replace."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def params_dict(
     param: Parameterization,
     theta: Theta,
@@ -77,7 +37,7 @@ def params_dict(
     fitted_on: Mapping[str, Any] | None = None,
 ) -> dict:
     """The file's content as a dict (see the module docstring)."""
-    out: dict[str, Any] = {"version": VERSION, "format": "jaxest.tuned_params",
+    out: dict[str, Any] = {"version": VERSION, "format": tuned_file.FORMAT,
                            "jaxest_version": jaxest.__version__, "config": dict(config)}
     out.update(param.describe(theta))
     out["parameterisation"] = param.layout
@@ -137,15 +97,4 @@ def save_params(
                                "loss": np.asarray(result.val_loss, float).tolist()},
         })
     fo.update(dict(extra or {}))
-    data = params_dict(param, theta, config=config, fitted_on=fo)
-    write_json_atomic(path, data)
-    return data
-
-
-def read_params(path: str | os.PathLike) -> dict:
-    """Read a file written by :func:`save_params` (checks the version)."""
-    with open(Path(path)) as fh:
-        data = json.load(fh)
-    if data.get("version") != VERSION:
-        raise ValueError(f"{path}: unsupported tuned-parameter version {data.get('version')!r}")
-    return data
+    return tuned_file.write(path, params_dict(param, theta, config=config, fitted_on=fo))

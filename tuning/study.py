@@ -46,7 +46,6 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import evaluation, io, pipeline, synthetic
 from jaxest.biped import estimator as E
-from tuning import output
 from tuning.cli import estimator_config, parse_uncertainty, tune_command
 
 TRAIN: tuple[tuple[str, int], ...] = (
@@ -276,8 +275,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     [m for m in a.model_params.split(",") if m],
                     fit_r=name in a.fit_r.split(","), model_uncertainty=uncertainty,
                     **est_options)
-        fits[name] = output.read_params(path)["fitted_on"]
         tuned[name] = pipeline.load_params(path)
+        fits[name] = tuned[name]["fitted_on"]
     for k, f in fits.items():
         print(f"  fit {k}: {len(train)} logs, minibatches of {a.batch_size}, first step "
               f"{f['first_step_seconds']:.1f} s (compilation), then "
@@ -297,7 +296,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
                "external_force": a.external_force,
                "batch_size": a.batch_size, "model_params": a.model_params,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
-    output.write_json_atomic(a.out / "study.json", summary)
+    io.write_json(a.out / "study.json", summary)
     plot_losses(fits, a.out / "loss.png")
     print(f"wrote {a.out / 'study.json'} and {a.out / 'loss.png'}")
     return summary
