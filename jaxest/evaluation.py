@@ -83,7 +83,7 @@ def plan_odometry(log: io.Log) -> np.ndarray:
 def reference(log: io.Log) -> Reference:
     """The trivial reference of a log (see the module docstring)."""
     steps = E.prepare_steps(
-        {k: getattr(log, k) for k in _plan_fields()}, _imu(log), log.imu_mask, log.t, log.dt,
+        log.plan(), log.imu(), log.imu_mask, log.t, log.dt,
         E.EstimatorConfig.thesis(), g=float(log.robot.get("g", 9.81)))
     phi, dphi = np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi)
     T = int(np.asarray(log.t).shape[0])
@@ -100,17 +100,6 @@ def reference(log: io.Log) -> Reference:
 def _com_of_states(x, u, gamma):
     """The COM position and velocity (T, 3) in I of states x (T, 12) under inputs u."""
     return jax.vmap(lambda xx, uu: E.com_estimate(xx, uu, gamma))(x, u)
-
-
-def _plan_fields():
-    from jaxest.biped.gait import PLAN_FIELDS
-
-    return PLAN_FIELDS
-
-
-def _imu(log: io.Log) -> dict:
-    return {"orientation": log.imu_orientation, "angular_velocity": log.imu_angular_velocity,
-            "linear_acceleration": log.imu_linear_acceleration}
 
 
 def compare(log: io.Log, mean: np.ndarray, com: np.ndarray, vcom: np.ndarray,

@@ -53,6 +53,18 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from jaxest.schema import (  # noqa: F401  (the contract's tables, also io's names)
+    CONTACT_ROBOT_KEYS,
+    ESTIMATE_FIELDS,
+    IMU_FIELDS,
+    LOLA_ROBOT,
+    PLAN_FIELDS,
+    SWITCH_FIELDS,
+    TRUTH_FIELDS,
+    WRENCH_FIELDS,
+    Fields,
+)
+
 try:  # optional fast JSON; the standard library is the fallback (and reads NaN/Infinity tokens)
     import orjson as _orjson
 except ImportError:  # pragma: no cover - exercised only without orjson
@@ -72,66 +84,8 @@ __all__ = [
 ]
 
 # ----------------------------------------------------------------------------------------------
-# The contract's tables
+# The contract's tables (jaxest.schema) and the topics that carry them
 # ----------------------------------------------------------------------------------------------
-#: Robot parameters of thesis table F.1 (LOLA), SI units, keyed as in the ``jaxest.robot``
-#: metadata record: mass [kg], theta_V/theta_S [kg m^2], g [m/s^2], b1, b2, l1, l2, u, v, w [m].
-LOLA_ROBOT: dict[str, float] = {
-    "mass": 60.885,
-    "theta_V": 10.66,
-    "theta_S": 10.66,
-    "g": 9.81,
-    "b1": 0.110,
-    "b2": 0.110,
-    "l1": 0.235,
-    "l2": 0.045,
-    "u": -0.105,
-    "v": 0.0,
-    "w": 0.038,
-}
-
-#: Optional ``jaxest.robot`` keys beyond LOG_FORMAT.md's (a reader may accept more): the
-#: contact law of thesis table F.2, stiffness ``c_cont`` [N/m], damping ``d_cont`` [N s/m]
-#: and friction coefficient ``mu0`` [-], each positive; absent keys keep table F.2's values.
-CONTACT_ROBOT_KEYS: tuple[str, ...] = ("c_cont", "d_cont", "mu0")
-
-Fields = tuple[tuple[str, int], ...]  # (field name, length); length 0 means a JSON number
-
-PLAN_FIELDS: Fields = (
-    ("com_position", 3),
-    ("com_velocity", 3),
-    ("com_acceleration", 3),
-    ("right_foot_position", 3),
-    ("right_foot_velocity", 3),
-    ("left_foot_position", 3),
-    ("left_foot_velocity", 3),
-    ("torso_tilt", 2),
-    ("torso_tilt_rate", 2),
-    ("torso_tilt_acceleration", 2),
-    ("torso_yaw", 0),
-    ("foot_tilt_correction", 4),
-    ("foot_tilt_correction_rate", 4),
-    ("foot_height_correction", 2),
-)
-IMU_FIELDS: Fields = (("orientation", 4), ("angular_velocity", 3), ("linear_acceleration", 3))
-WRENCH_FIELDS: Fields = (("force", 3), ("torque", 3))
-TRUTH_FIELDS: Fields = (
-    ("x_V", 6),
-    ("x_S", 6),
-    ("com_position", 3),
-    ("com_velocity", 3),
-    ("external_force", 3),
-)
-ESTIMATE_FIELDS: Fields = (
-    ("x_V", 6),
-    ("x_S", 6),
-    ("P_V_diag", 6),
-    ("P_S_diag", 6),
-    ("com_position", 3),
-    ("com_velocity", 3),
-)
-
-
 class _Spec(NamedTuple):
     """One contract topic: its JSON schema name, fields, and accepted ROS 2 schema names."""
 
@@ -281,6 +235,18 @@ class Log(NamedTuple):
     dropped: dict[str, int]  # per sensor topic: samples before the first plan step
     implausible: dict[str, int]  # per sensor topic: finite samples beyond SENSOR_LIMITS, skipped
     warnings: tuple[str, ...]  # human-readable notes on all of the above
+
+    def plan(self) -> dict[str, np.ndarray]:
+        """The plan as the estimator and the gait generator hold it: a dict of the
+        ``/plan`` fields and the switch arrays (:func:`jaxest.schema.plan_shapes`)."""
+        return {name: getattr(self, name) for name in _PLAN_NAMES}
+
+    def imu(self) -> dict[str, np.ndarray]:
+        """The IMU samples as a dict of :data:`IMU_FIELDS` (NaN where ``imu_mask`` is False)."""
+        return {name: getattr(self, f"imu_{name}") for name, _ in IMU_FIELDS}
+
+
+_PLAN_NAMES = tuple(name for name, _ in (*PLAN_FIELDS, *SWITCH_FIELDS))
 
 
 class LogFormatError(ValueError):

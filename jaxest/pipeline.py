@@ -18,10 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxest import cache, foxglove, io
+from jaxest import cache, foxglove, io, schema
 from jaxest import tuned as tuned_file
 from jaxest.biped import estimator as E
-from jaxest.biped.gait import PLAN_FIELDS
 from jaxest.biped import params as bparams
 from jaxest.core import data as core_data
 from jaxest.core import diagnostics, ekf, notch
@@ -90,15 +89,9 @@ def steps_from_log(
 
 
 def _steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
-    plan = {k: getattr(log, k) for k in PLAN_FIELDS}
-    imu = {
-        "orientation": log.imu_orientation,
-        "angular_velocity": log.imu_angular_velocity,
-        "linear_acceleration": log.imu_linear_acceleration,
-    }
     kms = config.model == "KMS"
     return E.prepare_steps(
-        plan, imu, log.imu_mask, log.t, log.dt, config,
+        log.plan(), log.imu(), log.imu_mask, log.t, log.dt, config,
         ft_right={"force": log.ft_right_force, "torque": log.ft_right_torque} if kms else None,
         ft_left={"force": log.ft_left_force, "torque": log.ft_left_torque} if kms else None,
         ft_mask=(log.ft_right_mask & log.ft_left_mask) if kms else None,
@@ -111,9 +104,7 @@ def imu_notches(log: io.Log, config: E.EstimatorConfig) -> str | None:
     (:func:`jaxest.core.notch.describe`); None without notches."""
     if config.imu_notch is None:
         return None
-    imu = {"angular_velocity": log.imu_angular_velocity,
-           "linear_acceleration": log.imu_linear_acceleration}
-    return notch.describe(notch.find_imu_notches(imu, log.imu_mask, log.t, config.imu_notch))
+    return notch.describe(notch.find_imu_notches(log.imu(), log.imu_mask, log.t, config.imu_notch))
 
 
 def params_from_log(
@@ -123,7 +114,7 @@ def params_from_log(
     table F.2 (its stiffness, damping and friction from the robot metadata where given,
     :data:`jaxest.io.CONTACT_ROBOT_KEYS`), and, if given, a tuned parameter file's values
     (see :func:`load_params`)."""
-    robot, _ = bparams.robot_from_metadata({k: str(v) for k, v in log.robot.items()})
+    robot = bparams.robot_params(log.robot)
     contact = bparams.CONTACT._replace(**{k: np.float64(log.robot[k])
                                           for k in io.CONTACT_ROBOT_KEYS if k in log.robot})
     params = E.default_params(source, config, bparams.BipedParams(robot, contact))
@@ -247,12 +238,6 @@ def _stack_batch(steps_list, params_list, length: int):
     return batch, params, _batch_prior(params, batch)
 
 
-_PLAN_WIDTHS = {"torso_yaw": (), "switch_yaw": (), "switch": (), "torso_tilt": (2,),
-                "torso_tilt_rate": (2,), "torso_tilt_acceleration": (2,),
-                "foot_height_correction": (2,), "switch_shift": (2,),
-                "foot_tilt_correction": (4,), "foot_tilt_correction_rate": (4,)}
-
-
 def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 2048,
                       source: str = "SIM") -> None:
     """Compile what :func:`estimate_steps` runs for a batch of ``n_logs`` logs (filtering
@@ -260,8 +245,8 @@ def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int 
     read, so that compilation and that work overlap. The compiled programs land in JAX's
     cache, which the later :func:`estimate_steps` call with the same batch size hits."""
     T = 2  # any length: estimate_steps pads every log to whole chunks
-    plan = {k: np.zeros((T,) + _PLAN_WIDTHS.get(k, (3,)), bool if k == "switch" else float)
-            for k in (*PLAN_FIELDS, "switch", "switch_shift", "switch_yaw")}
+    plan = {k: np.zeros((T,) + shape, bool if k == "switch" else float)
+            for k, shape in schema.plan_shapes().items()}
     imu = {"orientation": np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)),
            "angular_velocity": np.zeros((T, 3)), "linear_acceleration": np.zeros((T, 3))}
     ft = {"force": np.zeros((T, 3)), "torque": np.zeros((T, 3))}
@@ -271,7 +256,7 @@ def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int 
                             ft_left=ft if kms else None,
                             ft_mask=np.ones(T, bool) if kms else None)
     params = E.default_params(source, config, bparams.BipedParams(
-        bparams.robot_from_metadata({})[0], bparams.CONTACT))
+        bparams.LOLA, bparams.CONTACT))
     batch, params_b, belief = _stack_batch([steps] * n_logs, [params] * n_logs, chunk)
     args = (params_b, noise_for(source, config), belief, batch)
     _chunk_program(config, args).lower(*args).compile()

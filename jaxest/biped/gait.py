@@ -62,6 +62,7 @@ import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created
 import jax
 import jax.numpy as jnp
 
+from jaxest import schema
 from jaxest.biped.params import LOLA
 
 Array = Any
@@ -73,26 +74,9 @@ robot stands still once the buffer is used up."""
 
 G = 9.81  # [m/s^2] gravity of the LIPM that shapes the planned COM
 
-PLAN_FIELDS = (
-    "com_position",
-    "com_velocity",
-    "com_acceleration",
-    "right_foot_position",
-    "right_foot_velocity",
-    "left_foot_position",
-    "left_foot_velocity",
-    "torso_tilt",
-    "torso_tilt_rate",
-    "torso_tilt_acceleration",
-    "torso_yaw",
-    "foot_tilt_correction",
-    "foot_tilt_correction_rate",
-    "foot_height_correction",
-    "switch",
-    "switch_shift",
-    "switch_yaw",
-)
-"""Keys of the dict returned by :func:`make_plan` (the jaxest.Plan fields + switch arrays)."""
+PLAN_FIELDS = tuple(name for name, _ in (*schema.PLAN_FIELDS, *schema.SWITCH_FIELDS))
+"""Keys of the dict returned by :func:`make_plan`: the jaxest.Plan fields and the switch arrays
+(:data:`jaxest.schema.PLAN_FIELDS`, :data:`jaxest.schema.SWITCH_FIELDS`)."""
 
 
 class GaitParams(NamedTuple):

@@ -18,7 +18,7 @@ Contents
   :mod:`jaxest.biped.dynamics` take;
 * :func:`preset` – Q (table F.5), R (table F.6) and P0 (table F.7) for every tabulated variant;
 * :func:`initial_state` – x0 of eq. F.1 (SIM) and F.2 (REAL);
-* :func:`robot_from_metadata` – table F.1 overridden by a log's ``jaxest.robot`` metadata.
+* :func:`robot_params` – table F.1 overridden by a log's ``jaxest.robot`` record.
 
 Notes on the text conversion of appendix F (read from the PDF-to-text conversion; judged, not
 invented):
@@ -51,6 +51,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 
 import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created)
+from jaxest import schema
 import jax
 import jax.numpy as jnp
 
@@ -96,19 +97,10 @@ class RobotParams(NamedTuple):
         return self.theta_V if plane == "V" else self.theta_S
 
 
-LOLA = RobotParams(
-    m=_f(60.885),
-    theta_V=_f(10.66),
-    theta_S=_f(10.66),
-    g=_f(9.81),
-    b1=_f(0.110),
-    b2=_f(0.110),
-    l1=_f(0.235),
-    l2=_f(0.045),
-    u=_f(-0.105),
-    v=_f(0.0),
-    w=_f(0.038),
-)
+# the jaxest.robot metadata keys of LOG_FORMAT.md -> RobotParams fields (only the mass differs)
+_METADATA_KEYS = {key: "m" if key == "mass" else key for key in schema.LOLA_ROBOT}
+
+LOLA = RobotParams(**{field: _f(schema.LOLA_ROBOT[key]) for key, field in _METADATA_KEYS.items()})
 """Table F.1 robot parameters of LOLA."""
 
 
@@ -386,42 +378,11 @@ def initial_state(
 # ----------------------------------------------------------------------------------------------
 # Log metadata (LOG_FORMAT.md, "jaxest.robot")
 # ----------------------------------------------------------------------------------------------
-_METADATA_KEYS = {
-    "mass": "m",
-    "theta_V": "theta_V",
-    "theta_S": "theta_S",
-    "g": "g",
-    "b1": "b1",
-    "b2": "b2",
-    "l1": "l1",
-    "l2": "l2",
-    "u": "u",
-    "v": "v",
-    "w": "w",
-}
-
-
-def robot_from_metadata(meta: Mapping[str, str]) -> tuple[RobotParams, list[str]]:
-    """Robot parameters from a log's ``jaxest.robot`` metadata (decimal strings, SI units).
-
-    Keys (LOG_FORMAT.md): mass, theta_V, theta_S, g, b1, b2, l1, l2, u, v, w. Any key that is
-    missing falls back to the LOLA value of table F.1.
-
-    Returns:
-        ``(params, missing)`` where ``missing`` lists the metadata keys that fell back, so the
-        caller can say so. Raises ``ValueError`` for a value that is not a finite number.
-    """
-    values = LOLA._asdict()
-    missing: list[str] = []
-    for key, field in _METADATA_KEYS.items():
-        if key not in meta:
-            missing.append(key)
-            continue
-        try:
-            val = float(meta[key])
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"jaxest.robot metadata {key!r}={meta[key]!r} is not a number") from exc
-        if not np.isfinite(val):
-            raise ValueError(f"jaxest.robot metadata {key!r}={meta[key]!r} is not finite")
-        values[field] = _f(val)
-    return RobotParams(**values), missing
+def robot_params(robot: Mapping[str, float] | None = None) -> RobotParams:
+    """Robot parameters from a ``jaxest.robot`` record as :attr:`jaxest.io.Log.robot` holds
+    it (floats keyed as in LOG_FORMAT.md: mass, theta_V, theta_S, g, b1, b2, l1, l2, u, v, w;
+    the reader has checked them). A key it lacks takes LOLA's value of table F.1
+    (:data:`jaxest.schema.LOLA_ROBOT`); keys beyond F.1's (the contact law's) are ignored."""
+    robot = robot or {}
+    return RobotParams(**{field: _f(robot.get(key, schema.LOLA_ROBOT[key]))
+                          for key, field in _METADATA_KEYS.items()})

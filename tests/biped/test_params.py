@@ -97,11 +97,11 @@ def test_params_are_pytrees_for_jit_vmap_grad():
     assert out.shape == (2,)
 
 
-def test_robot_from_metadata_fallback():
-    r, missing = P.robot_from_metadata({"mass": "55.5", "l1": "0.2"})
+def test_robot_params_take_the_record_and_lola_for_the_rest():
+    r = P.robot_params({"mass": 55.5, "l1": 0.2, "c_cont": 1e6})
     assert r.m == 55.5 and r.l1 == 0.2 and r.theta_V == P.LOLA.theta_V
-    assert "mass" not in missing and "theta_V" in missing and len(missing) == 9
-    with pytest.raises(ValueError):
-        P.robot_from_metadata({"mass": "heavy"})
-    with pytest.raises(ValueError):
-        P.robot_from_metadata({"g": "nan"})
+    assert P.robot_params() == P.robot_params({}) == P.LOLA
+    # LOLA is table F.1 as the log contract's schema keys it (one definition)
+    from jaxest import schema
+    assert float(P.LOLA.m) == schema.LOLA_ROBOT["mass"] == 60.885
+    assert P.robot_params(schema.LOLA_ROBOT) == P.LOLA
