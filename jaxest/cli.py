@@ -284,50 +284,24 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
                       imu_mode: "ImuModeChoice | None" = None,
                       imu_notch: str | None = None, external_force: bool | None = None,
                       reset: bool | None = None, params_path: Path | None = None):
-    """The estimator a command runs: the named ``estimator``, else the tuned file's own
-    configuration (what it was fitted with), else ``robust``; then every option that was
-    given. Warns when the options change what the file was fitted with."""
-    import dataclasses
+    """The estimator a command runs (:func:`jaxest.pipeline.estimator_config`: the named
+    ``estimator``, else the tuned file's own configuration, else ``robust``; then every option
+    that was given). Warns when the options change what the file was fitted with."""
+    from jaxest import pipeline
 
-    from jaxest.biped import estimator as E
-    from jaxest.core.notch import parse_notch
-    from jaxest.core.theta import with_settings
-    from jaxest.pipeline import base_config
-
-    fitted = (tuned or {}).get("config")
     try:
-        base = base_config(estimator.value if estimator is not None else None, tuned)
-    except ValueError as exc:
-        raise typer.BadParameter(f"{params_path}: its config: {exc}", param_hint="--params")
-    kw = {}
-    if model is not None:
-        kw["model"] = model.value
-    if meas is not None:
-        kw["meas"] = meas.value
-    if theta is not None or solver is not None:
-        kw["theta"] = with_settings(base.theta, theta, solver.value if solver else None)
-    if imu_mode is not None:
-        kw["imu_mode"] = imu_mode.value
-    if imu_notch is not None:
-        try:
-            kw["imu_notch"] = parse_notch(imu_notch)
-        except ValueError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--imu-notch")
-    if external_force is not None:
-        kw["external_force"] = external_force
-    if reset is not None:
-        kw["reset"] = reset
-    try:
-        config = dataclasses.replace(base, **kw)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc))
-    if fitted is not None:
-        was = E.config_from_dict(fitted)
-        for f in dataclasses.fields(config):
-            a, b = getattr(was, f.name), getattr(config, f.name)
-            if a != b and f.name != "reset":
-                _warn(f"warning: {params_path} was fitted with {f.name}={a!r}, this run uses "
-                      f"{b!r}")
+        config = pipeline.estimator_config(
+            estimator.value if estimator is not None else None, tuned,
+            model=model.value if model else None, meas=meas.value if meas else None,
+            theta=theta, solver=solver.value if solver else None,
+            imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
+            external_force=external_force, reset=reset)
+    except pipeline.SettingError as exc:
+        hint = {"params": "--params", "imu_notch": "--imu-notch", "estimator": "--estimator"}
+        message = f"{params_path}: its config: {exc}" if exc.option == "params" else str(exc)
+        raise typer.BadParameter(message, param_hint=hint.get(exc.option))
+    for name, was, now in pipeline.fitted_differences(config, tuned):
+        _warn(f"warning: {params_path} was fitted with {name}={was!r}, this run uses {now!r}")
     return config
 
 

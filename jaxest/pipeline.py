@@ -498,6 +498,86 @@ def base_config(estimator: str | None, tuned: dict | None = None) -> E.Estimator
     return E.ESTIMATORS["robust"]
 
 
+class SettingError(ValueError):
+    """A setting :func:`estimator_config` refuses; ``option`` names it (``"estimator"``,
+    ``"params"``, ``"imu_notch"`` or None for a combination of settings)."""
+
+    def __init__(self, message: str, option: str | None = None):
+        super().__init__(message)
+        self.option = option
+
+
+def estimator_config(
+    estimator: str | None = None,
+    tuned: dict | None = None,
+    *,
+    model: str | None = None,
+    meas: str | None = None,
+    theta: float | None = None,
+    solver: str | None = None,
+    imu_mode: str | None = None,
+    imu_notch: str | None = None,
+    external_force: bool | None = None,
+    reset: bool | None = None,
+) -> E.EstimatorConfig:
+    """The estimator a run uses, from the options every command shares (``jaxest filter``,
+    ``evaluate``, ``tune``, the study): :func:`base_config` of ``estimator`` and ``tuned``,
+    then every setting that is not None, in the command line's spellings: ``model`` KON|KMS,
+    ``meas`` IMU|FULL|ACC (either case), ``theta`` the theta method's parameter, ``solver``
+    newton|linear, ``imu_mode`` hold|mask, ``imu_notch`` off|auto|frequencies
+    (:func:`jaxest.core.notch.parse_notch`).
+
+    Raises:
+        SettingError: naming the option (an unknown estimator, a bad notch, the tuned file's
+            unreadable configuration, or settings that do not go together).
+    """
+    import dataclasses
+
+    from jaxest.core.theta import with_settings
+
+    try:
+        base = base_config(estimator, tuned)
+    except ValueError as exc:
+        raise SettingError(str(exc), "estimator" if estimator is not None else "params") from None
+    kw: dict = {}
+    if model is not None:
+        kw["model"] = model.upper()
+    if meas is not None:
+        kw["meas"] = meas.upper()
+    if theta is not None or solver is not None:
+        kw["theta"] = with_settings(base.theta, theta, solver)
+    if imu_mode is not None:
+        kw["imu_mode"] = imu_mode
+    if imu_notch is not None:
+        try:
+            kw["imu_notch"] = notch.parse_notch(imu_notch)
+        except ValueError as exc:
+            raise SettingError(str(exc), "imu_notch") from None
+    if external_force is not None:
+        kw["external_force"] = bool(external_force)
+    if reset is not None:
+        kw["reset"] = bool(reset)
+    try:
+        return dataclasses.replace(base, **kw)
+    except ValueError as exc:
+        raise SettingError(str(exc)) from None
+
+
+def fitted_differences(config: E.EstimatorConfig, tuned: dict | None) -> list[tuple[str, object, object]]:
+    """``(setting, fitted, used)`` for each setting of ``config`` other than the one the tuned
+    file was fitted with (its ``config``; ``reset`` does not count): a fit's noise is right
+    for its own estimator only, so the commands warn about each."""
+    import dataclasses
+
+    fitted = (tuned or {}).get("config")
+    if fitted is None:
+        return []
+    was = E.config_from_dict(fitted)
+    return [(f.name, getattr(was, f.name), getattr(config, f.name))
+            for f in dataclasses.fields(config)
+            if f.name != "reset" and getattr(was, f.name) != getattr(config, f.name)]
+
+
 class Filtered(NamedTuple):
     """What :func:`filter_log` returns: the log read, its estimate, the estimator run."""
 

@@ -315,7 +315,7 @@ def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monk
 def test_the_solver_option_changes_only_the_solver():
     from jaxest.biped import estimator as E
     from jaxest.cli import SolverChoice, _estimator_config
-    from tuning.cli import estimator_config
+    from jaxest.pipeline import estimator_config
 
     for config in (_estimator_config(None, None, solver=SolverChoice.linear),
                    estimator_config(solver="linear")):
@@ -326,3 +326,25 @@ def test_the_solver_option_changes_only_the_solver():
                                solver=SolverChoice.linear)
     assert thesis.theta.theta == 0.5 and thesis.theta.solver == "linear" and thesis.meas == "FULL"
     assert E.config_from_dict(E.config_to_dict(thesis)) == thesis  # a tuned file keeps it
+
+
+def test_every_command_builds_its_estimator_with_one_function():
+    """pipeline.estimator_config is what filter, evaluate, tune and the study use: errors name
+    the option, and fitted_differences lists what a run changes of a tuned file's estimator."""
+    from jaxest import pipeline
+    from jaxest.biped import estimator as E
+
+    assert pipeline.estimator_config() == E.EstimatorConfig()
+    assert pipeline.estimator_config("thesis", meas="acc").meas == "ACC"
+    for args, kwargs, option in [(("nope",), {}, "estimator"),
+                                 ((None, {"config": {"estimator": "bogus"}}), {}, "params"),
+                                 ((), {"imu_notch": "fast"}, "imu_notch"),
+                                 ((), {"model": "KMS"}, None)]:  # terrain needs KON
+        with pytest.raises(pipeline.SettingError) as info:
+            pipeline.estimator_config(*args, **kwargs)
+        assert info.value.option == option, (args, kwargs, str(info.value))
+    tuned = {"config": E.config_to_dict(E.EstimatorConfig.thesis())}
+    config = pipeline.estimator_config(None, tuned, meas="ACC", reset=True)
+    assert config == E.EstimatorConfig.thesis(meas="ACC", reset=True)
+    assert pipeline.fitted_differences(config, tuned) == [("meas", "FULL", "ACC")]
+    assert pipeline.fitted_differences(config, None) == []

@@ -7,7 +7,6 @@ them; it prints a summary (to ``stream``, stdout by default) and returns an exit
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import logging
 import sys
@@ -20,8 +19,6 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
-from jaxest.core.theta import with_settings
-from jaxest.core.notch import parse_notch
 from jaxest.core.paths import get_path, set_path
 from tuning import objectives as O
 from tuning import output
@@ -156,39 +153,6 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
                         length=T)
 
 
-def estimator_config(model: str | None = None, meas: str | None = None, *,
-                     estimator: str = "robust", theta: float | None = None,
-                     external_force: bool | None = None, imu_mode: str | None = None,
-                     imu_notch: str | None = None, solver: str | None = None
-                     ) -> E.EstimatorConfig:
-    """The estimator a fit is for: the named ``estimator`` (:data:`jaxest.biped.estimator.
-    ESTIMATORS`) with every setting given (None keeps its own), in the command line's
-    spellings (``theta`` the theta-method parameter, ``solver`` its solver, "newton" or
-    "linear"; ``imu_notch`` as :func:`jaxest.core.notch.parse_notch`).
-
-    Raises:
-        ValueError: an unknown estimator, or an ``imu_notch`` that is not off, auto or
-            frequencies.
-    """
-    if estimator not in E.ESTIMATORS:
-        raise ValueError(f"unknown estimator {estimator!r}; use one of {', '.join(E.ESTIMATORS)}")
-    base = E.ESTIMATORS[estimator]
-    kw = {}
-    if theta is not None or solver is not None:
-        kw["theta"] = with_settings(base.theta, theta, solver)
-    if model is not None:
-        kw["model"] = model.upper()
-    if meas is not None:
-        kw["meas"] = meas.upper()
-    if external_force is not None:
-        kw["external_force"] = bool(external_force)
-    if imu_mode is not None:
-        kw["imu_mode"] = imu_mode
-    if imu_notch is not None:
-        kw["imu_notch"] = parse_notch(imu_notch)
-    return dataclasses.replace(base, **kw)
-
-
 def tune_command(
     logs: list[str],
     out: str,
@@ -255,9 +219,9 @@ def tune_command(
         _complain("error: no training logs given")
         return 2
     try:
-        config = estimator_config(model, meas, estimator=estimator, theta=theta,
-                                  external_force=external_force, imu_mode=imu_mode,
-                                  imu_notch=imu_notch, solver=solver)
+        config = pipeline.estimator_config(estimator, model=model, meas=meas, theta=theta,
+                                           external_force=external_force, imu_mode=imu_mode,
+                                           imu_notch=imu_notch, solver=solver)
         need_truth = objective == "truth"
         # hold mode re-uses each IMU sample at every step until the next: the likelihood
         # scores each sample once, at the step it arrived

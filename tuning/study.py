@@ -46,7 +46,7 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import evaluation, io, pipeline, synthetic
 from jaxest.biped import estimator as E
-from tuning.cli import estimator_config, parse_uncertainty, tune_command
+from tuning.cli import parse_uncertainty, tune_command
 
 TRAIN: tuple[tuple[str, int], ...] = (
     ("walk", 101), ("step_in_place", 103), ("curve", 104), ("push_x_50", 105),
@@ -287,7 +287,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         sets["confirm"] = simulate_set(a.out / "logs", CONFIRM, a.test_duration, vib)
     if a.final:
         sets["final"] = simulate_set(a.out / "logs", FINAL, a.final_duration, vib)
-    tuned_config = estimator_config(**est_options)
+    tuned_config = pipeline.estimator_config(**est_options)
     scored = {k: score_set(paths, tuned, config, k, tuned_config) for k, paths in sets.items()}
     summary = {"train": train, **sets, "steps": a.steps, "lr": a.lr, "vibration": vib,
                "estimator": a.estimator,
