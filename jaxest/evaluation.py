@@ -13,7 +13,7 @@ COM position and velocity in I (``com_x .. com_z``, ``vcom_x .. vcom_z``, eq. 3.
   trajectory placed with that reference state;
 * ``truth_rms``: the RMS of the true value itself (an error below it beats reporting 0);
 * for the rates, ``lag``: the delay [s] of the estimate behind the truth (cross-correlation
-  peak, :func:`jaxest.plots.phase_lag`), and ``reference_lag`` of the raw gyro.
+  peak, :func:`phase_lag`), and ``reference_lag`` of the raw gyro.
 
 Everything is plain numpy on a log's arrays; :func:`compare` is what ``jaxest evaluate``,
 the demo, ``tuning.study`` and ``benchmarks/bench_robustness.py`` report.
@@ -28,7 +28,6 @@ import numpy as np
 
 from jaxest import io
 from jaxest.biped import estimator as E
-from jaxest.plots import phase_lag
 
 PLANE_STATES: tuple[str, ...] = ("phi_V", "z_V", "y_V", "dphi_V", "dz_V", "dy_V",
                                  "phi_S", "z_S", "x_S", "dphi_S", "dz_S", "dx_S")
@@ -62,6 +61,18 @@ class Reference(NamedTuple):
     x: np.ndarray
     com: np.ndarray
     vcom: np.ndarray
+
+
+def phase_lag(estimate: np.ndarray, reference: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
+    """Delay [s] of ``estimate`` behind ``reference``: the lag in [0, max_lag] that maximises
+    their cross-correlation (both demeaned). Positive = the estimate lags."""
+    a = np.asarray(estimate, float) - np.nanmean(estimate)
+    b = np.asarray(reference, float) - np.nanmean(reference)
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = np.where(ok, a, 0.0), np.where(ok, b, 0.0)
+    lags = np.arange(0, int(max_lag / dt) + 1)
+    corr = [np.dot(a[k:], b[: len(b) - k]) for k in lags]
+    return float(lags[int(np.argmax(corr))] * dt)
 
 
 def plan_odometry(log: io.Log) -> np.ndarray:

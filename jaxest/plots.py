@@ -12,22 +12,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from jaxest.evaluation import phase_lag  # noqa: F401  (also plots.phase_lag; its home)
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from jaxest import io
-
-
-def phase_lag(estimate: np.ndarray, reference: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
-    """Delay [s] of ``estimate`` behind ``reference``: the lag in [0, max_lag] that maximises
-    their cross-correlation (both demeaned). Positive = the estimate lags."""
-    a = np.asarray(estimate, float) - np.nanmean(estimate)
-    b = np.asarray(reference, float) - np.nanmean(reference)
-    ok = np.isfinite(a) & np.isfinite(b)
-    a, b = np.where(ok, a, 0.0), np.where(ok, b, 0.0)
-    lags = np.arange(0, int(max_lag / dt) + 1)
-    corr = [np.dot(a[k:], b[: len(b) - k]) for k in lags]
-    return float(lags[int(np.argmax(corr))] * dt)
 
 
 def plot_estimate_figure(estimate: str | Path, log: str | Path | io.Log | None = None,

@@ -107,9 +107,9 @@ def load_estimate(path: str | os.PathLike):
 def estimate_frame(t_ns: np.ndarray, est: Any, config: Any = None):
     """A :class:`jaxest.pipeline.LogEstimate` (with its log's ``t_ns``) as the DataFrame that
     :func:`load_estimate` gives for the file ``jaxest filter`` writes from it."""
-    from jaxest import pipeline
+    from jaxest import outputs
 
-    topics = pipeline.output_topics(t_ns, est, config)
+    topics = outputs.output_topics(t_ns, est, config)
     return _frame(_columns(topics))
 
 

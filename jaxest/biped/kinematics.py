@@ -11,7 +11,7 @@ Vectors are 3-vectors in the full frame (x, y, z), as in the thesis; a plane onl
 in-plane components (V: y, z; S: x, z). With A_IT, T's z axis in I is (0, sin phi_V, cos phi_V)
 in V and (sin phi_S, 0, cos phi_S) in S (LOG_FORMAT.md, "Frames").
 
-The time-varying geometry (table B.1) comes from a :class:`jaxest.biped.dynamics.PlaneInput`
+The time-varying geometry (table B.1) comes from a :class:`PlaneInput`
 ``u`` (planned COM position/velocity/acceleration, foot node points E, F and their velocities,
 torso tilt beta_i and its derivatives, foot tilt corrections alpha_ri, alpha_li and their
 rates), all expressed in Ti. Any object with those attribute names works.
@@ -33,18 +33,73 @@ the thesis's hand derivatives (B.16 ff., D.10, D.18, ...) are only used as test 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created)
 import jax.numpy as jnp
 
 from jaxest.biped.params import RobotParams
 
-if TYPE_CHECKING:  # pragma: no cover
-    from jaxest.biped.dynamics import PlaneInput
-
 Array = Any
 Plane = Literal["V", "S"]
+
+
+class PlaneInput(NamedTuple):
+    """Per-step inputs of one plane's model, everything expressed in the planning frame Ti.
+
+    Positions are 3-vectors (x, y, z) in T; a plane uses its two in-plane components. Any
+    leaf may carry extra leading axes (e.g. a time axis T) for ``vmap``/``scan``.
+
+    Geometry (both models, table B.1):
+        r_com, dr_com, ddr_com: (3,)  Ti r_COMi, its rate and acceleration [m, m/s, m/s²]
+        r_E, dr_E: (3,)  right foot node point E and its rate [m, m/s]; r_E includes the
+                         force controller's height correction Δ_T r_E,3 (eq. 3.40)
+        r_F, dr_F: (3,)  left foot node point F and its rate [m, m/s]; r_F includes
+                         Δ_T r_F,3 (eq. 3.41)
+        beta, dbeta, ddbeta: ()  torso tilt Ti beta_i relative to Ti and its derivatives
+                         [rad, rad/s, rad/s²] (same sign as phi_i)
+        alpha_r, alpha_l: ()  foot tilt corrections Ti alpha_ri, Ti alpha_li [rad]
+        dalpha_r, dalpha_l: ()  their rates [rad/s]  (u_cont of eq. 2.12)
+    Measured ankle wrenches (KMS only, u_KMS of eq. 2.11; ignored by KON):
+        F_K, M_K: (3,)  force [N] and moment [N m] of the right foot on the robot at K, in Ti,
+                        reduced to the plane as in eq. E.12–E.15 (V keeps F_2, F_3, M_1; S keeps
+                        F_1, F_3, M_2)
+        F_L, M_L: (3,)  the same for the left foot at L
+    Disturbances (the simulator's, or the estimator's external-force extension):
+        F_ext: (3,)  unplanned force at the COM, in I [N] (a push); zeros normally
+        ground: (4,) ground height z_I under the contact points A, B, C, D [m] (a board);
+                     zeros for flat ground (KON only)
+        dground: (4,) its rate [m/s] (zeros for a ground at rest): the contact damper sees
+                     dg_N = dr_j,3 - dground_j
+    Plane data (optional, see :func:`jaxest.biped.dynamics.as_front_plane`):
+        geometry: :class:`jaxest.biped.dynamics.PlaneGeometry` or None (None: the plane's
+                  own, from the robot)
+    """
+
+    r_com: Array
+    dr_com: Array
+    ddr_com: Array
+    r_E: Array
+    dr_E: Array
+    r_F: Array
+    dr_F: Array
+    beta: Array
+    dbeta: Array
+    ddbeta: Array
+    alpha_r: Array
+    alpha_l: Array
+    dalpha_r: Array
+    dalpha_l: Array
+    F_K: Array
+    M_K: Array
+    F_L: Array
+    M_L: Array
+    F_ext: Array
+    ground: Array
+    dground: Array
+    geometry: Any = None  # jaxest.biped.dynamics.PlaneGeometry | None
+
+
 
 
 def matvec(A: Array, v: Array) -> Array:

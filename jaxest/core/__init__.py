@@ -14,7 +14,8 @@ from jaxest.core.diagnostics import (
     observability_rank,
     trace_cov,
 )
-from jaxest.core.ekf import batch_filter, filter, predict, step, symmetrize, update
+from jaxest.core.ekf import filter, predict, step, symmetrize, update
+from jaxest.core.lanes import batch_filter
 from jaxest.core.model import StateSpaceModel, linearize
 from jaxest.core.parallel import (
     AffineModel,

@@ -218,22 +218,3 @@ def filter(  # noqa: A001  (the natural name; shadows the builtin only inside th
 
     _, (filtered, out) = jax.lax.scan(body, init, steps)
     return _stack_result(filtered, out)
-
-
-def batch_filter(
-    model: StateSpaceModel,
-    params: PyTree,
-    noise: Noise,
-    init: Gaussian,
-    steps: Steps,
-) -> FilterResult:
-    """:func:`filter` over a batch of logs: ``init`` and ``steps`` carry a leading batch axis
-    B (logs of unequal length are padded with masked rows, see
-    :func:`jaxest.core.data.stack_steps`); ``params`` and ``noise`` are shared.
-
-    Computed by :func:`jaxest.core.lanes.lane_filter` (the batch as the innermost axis), which
-    gives the numbers of ``jax.vmap(filter, in_axes=(None, None, None, 0, 0))`` to rounding and is
-    several times faster for large batches."""
-    from jaxest.core.lanes import lane_filter
-
-    return lane_filter(model, params, noise, init, steps)

@@ -142,3 +142,20 @@ def lane_filter(
     out = jax.lax.map(run, args) if nb > 1 else jax.tree_util.tree_map(
         lambda a: a[None], run(jax.tree_util.tree_map(lambda a: a[0], args)))
     return jax.tree_util.tree_map(lambda a: a.reshape((nb * w,) + a.shape[2:])[:B], out)
+
+
+def batch_filter(
+    model: StateSpaceModel,
+    params: PyTree,
+    noise: Noise,
+    init: Gaussian,
+    steps: Steps,
+) -> FilterResult:
+    """:func:`jaxest.core.filter` over a batch of logs: ``init`` and ``steps`` carry a
+    leading batch axis B (logs of unequal length are padded with masked rows, see
+    :func:`jaxest.core.data.stack_steps`); ``params`` and ``noise`` are shared.
+
+    Computed by :func:`jaxest.core.lanes.lane_filter` (the batch as the innermost axis), which
+    gives the numbers of ``jax.vmap(filter, in_axes=(None, None, None, 0, 0))`` to rounding and is
+    several times faster for large batches."""
+    return lane_filter(model, params, noise, init, steps)

@@ -20,7 +20,7 @@ import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxest.core.data import pad_batch  # noqa: F401  (part of this module's API)
-from jaxest.core.ekf import batch_filter
+from jaxest.core.lanes import batch_filter
 from jaxest.core.model import StateSpaceModel
 from jaxest.core.types import FilterResult, Gaussian, Noise, PyTree, Steps
 

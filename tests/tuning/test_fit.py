@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxest import examples as ex
-from jaxest.core import Noise, ekf
+from jaxest.core import Noise, batch_filter, ekf
 from tuning import (Bounds, FitConfig, Problem, covariance, fit, make_batch,
                     minibatch_indices, nees_objective, nll_objective, parameterization,
                     rate_objective, relative_rmse_objective, rmse_objective,
@@ -110,7 +110,7 @@ def test_padding_does_not_change_any_objective(system, logs):
     for name in objs:
         np.testing.assert_allclose(v1[name], v2[name], rtol=1e-12, err_msg=name)
     # and the NLL is the longest log's own filter total plus the others' (masked rows add 0)
-    r = jax.jit(ekf.batch_filter)(ex.LINEAR_MODEL, system[0], param.noise(th), b1.init,
+    r = jax.jit(batch_filter)(ex.LINEAR_MODEL, system[0], param.noise(th), b1.init,
                                    b1.steps)
     ll = jnp.sum(r.log_likelihood, axis=1)
     np.testing.assert_allclose(v1["nll"], -jnp.sum(ll) / (2 * (120 + 77 + 31)), rtol=1e-12)
@@ -174,7 +174,7 @@ def test_nll_of_selected_components_is_the_innovations_marginal(system, data):
                                nll_objective(prob, components=(1,))(t, data)))
     full, both, one = every(th)
     np.testing.assert_allclose(both, full, rtol=1e-12)
-    r = jax.jit(ekf.batch_filter)(ex.LINEAR_MODEL, system[0], param.noise(th), data.init,
+    r = jax.jit(batch_filter)(ex.LINEAR_MODEL, system[0], param.noise(th), data.init,
                                    data.steps)
     ok = np.asarray(valid_mask(data.lengths, r.log_likelihood.shape[1])
                     & data.steps.mask[..., 1])
