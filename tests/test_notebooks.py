@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 import nbformat
-import pytest
 from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
 from jupyter_client.manager import AsyncKernelManager
 from nbclient import NotebookClient
@@ -56,8 +55,7 @@ def test_the_committed_notebooks_are_the_generators_output_without_outputs():
         assert code and all(not c.outputs and c.execution_count is None for c in code), name
 
 
-@pytest.mark.parametrize("name", NAMES, ids=lambda n: n.split(".")[0])
-def test_notebook_executes_without_errors(name, tmp_path, monkeypatch):
+def _executes_without_errors(name, tmp_path, monkeypatch):
     nb = nbformat.read(FOLDER / name, as_version=4)
     # a last cell that reports the kernel's interpreter
     nb.cells.append(nbformat.v4.new_code_cell("import sys; print(sys.executable)"))
@@ -80,3 +78,21 @@ def test_notebook_executes_without_errors(name, tmp_path, monkeypatch):
     assert figures, f"{name} drew no inline figure"
     tables = [o for o in outputs if "text/markdown" in o.get("data", {})]
     assert tables, f"{name} printed no table"
+
+
+# One class per notebook: pytest-xdist's --dist loadscope keeps a class on one worker but
+# gives different classes to different workers, so the three notebooks (~100 s each) run
+# side by side instead of one after another on one worker at the end of the suite.
+class TestQuickstart:
+    def test_executes_without_errors(self, tmp_path, monkeypatch):
+        _executes_without_errors(NAMES[0], tmp_path, monkeypatch)
+
+
+class TestTuning:
+    def test_executes_without_errors(self, tmp_path, monkeypatch):
+        _executes_without_errors(NAMES[1], tmp_path, monkeypatch)
+
+
+class TestThesisChapter4:
+    def test_executes_without_errors(self, tmp_path, monkeypatch):
+        _executes_without_errors(NAMES[2], tmp_path, monkeypatch)

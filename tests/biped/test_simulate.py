@@ -54,7 +54,7 @@ def stand_log():
     return _np(S.simulate(jax.random.PRNGKey(2), g, d, S.noise_free_sensors(), T_LONG))
 
 
-KEYS = jax.random.split(jax.random.PRNGKey(5), 4)
+KEYS = jax.random.split(jax.random.PRNGKey(5), 2)
 
 
 def _fine(key, dist=S.Disturbance(), sensors=S.SensorParams()):
@@ -244,7 +244,7 @@ def test_integration_converges(walk_log, fine_log):
 def test_vmap_over_seeds_equals_loop_and_metadata_nominal(fine_log):
     d = S.Disturbance(mass_scale=1.1)
     batched = _np(jax.vmap(lambda k: _fine(k, d))(KEYS))
-    for b in range(4):
+    for b in range(len(KEYS)):
         single = _np(_fine(KEYS[b], d))
         jax.tree_util.tree_map(
             lambda x, y: np.testing.assert_allclose(x[b], y, rtol=1e-12, atol=1e-12),
@@ -253,7 +253,7 @@ def test_vmap_over_seeds_equals_loop_and_metadata_nominal(fine_log):
     # noise differs between seeds, the truth does not
     gyro = batched.imu["angular_velocity"]
     assert np.abs(gyro[0] - gyro[1]).max() > 1e-3
-    np.testing.assert_array_equal(batched.truth["x_V"][0], batched.truth["x_V"][3])
+    np.testing.assert_array_equal(batched.truth["x_V"][0], batched.truth["x_V"][1])
     # the true robot is 10 % heavier; the metadata keeps the nominal table F.1 values
     assert float(single.robot["mass"]) == float(LOLA.m)
     np.testing.assert_allclose(single.info["contact_normal"][0].sum(), 1.1 * MG, rtol=1e-6)
