@@ -57,7 +57,8 @@ def long_log(path: Path, minutes: float) -> int:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
-    ap.add_argument("--out", type=Path, default=None, help="folder for the files (default: temporary)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="folder for the files (default: temporary)")
     args = ap.parse_args()
     tmp = tempfile.TemporaryDirectory() if args.out is None else None
     folder = Path(tmp.name) if tmp else args.out

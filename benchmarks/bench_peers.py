@@ -161,7 +161,8 @@ def biped_case(T: int) -> Case:
 
 # --------------------------------------------------------------------------- peers
 def jaxest_loglik(case: Case):
-    return lambda noise, init, steps: filter(case.model, case.params, noise, init, steps).total_log_likelihood
+    return lambda noise, init, steps: filter(case.model, case.params, noise, init,
+                                             steps).total_log_likelihood
 
 
 def dynamax_filter(case: Case):

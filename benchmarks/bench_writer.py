@@ -66,7 +66,8 @@ def main() -> None:
         ours = io._write_mcap
         out = Path(tmp) / "estimate.mcap"
         try:
-            for label, fn in (("jaxest.mcap_writer", ours), ("mcap.Writer", mcap_package_writer)) * 2:
+            for label, fn in (("jaxest.mcap_writer", ours),
+                              ("mcap.Writer", mcap_package_writer)) * 2:
                 io._write_mcap = fn
                 t0 = time.perf_counter()
                 pipeline.write_outputs(out, lg, est, config=config)

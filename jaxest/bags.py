@@ -528,8 +528,9 @@ def _plan_from_file(path: str) -> dict[str, np.ndarray]:
     sw = (df["stance_switch"].to_numpy().astype(bool) if "stance_switch" in df.columns
           else np.zeros(len(df), bool))
     out["switch"] = sw
-    out["switch_shift"] = np.where(sw[:, None], df[["switch_shift_0", "switch_shift_1"]]
-                                   .to_numpy(np.float64), 0.0) if sw.any() else np.zeros((len(df), 2))
+    out["switch_shift"] = (np.where(sw[:, None], df[["switch_shift_0", "switch_shift_1"]]
+                                    .to_numpy(np.float64), 0.0) if sw.any()
+                           else np.zeros((len(df), 2)))
     out["switch_yaw"] = (np.where(sw, df["switch_yaw"].to_numpy(np.float64), 0.0) if sw.any()
                          else np.zeros(len(df)))
     return out

@@ -127,7 +127,8 @@ def input_fingerprint(path: str | os.PathLike) -> dict[str, str]:
     return {"input_size": str(st.st_size), "input_mtime_ns": str(st.st_mtime_ns)}
 
 
-def plan_outputs(logs: Sequence[str | os.PathLike], out: str | os.PathLike) -> list[tuple[Path, Path]]:
+def plan_outputs(logs: Sequence[str | os.PathLike],
+                 out: str | os.PathLike) -> list[tuple[Path, Path]]:
     """``[(log, output)]``: with one log and ``out`` ending in ``.mcap``, ``out`` itself; else
     ``out/<log file name>``. The same log given twice is kept once.
 

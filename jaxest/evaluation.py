@@ -63,7 +63,8 @@ class Reference(NamedTuple):
     vcom: np.ndarray
 
 
-def phase_lag(estimate: np.ndarray, reference: np.ndarray, dt: float, max_lag: float = 0.2) -> float:
+def phase_lag(estimate: np.ndarray, reference: np.ndarray, dt: float,
+              max_lag: float = 0.2) -> float:
     """Delay [s] of ``estimate`` behind ``reference``: the lag in [0, max_lag] that maximises
     their cross-correlation (both demeaned). Positive = the estimate lags."""
     a = np.asarray(estimate, float) - np.nanmean(estimate)

@@ -46,7 +46,8 @@ def measure(log: io.Log, meas: str) -> Findings:
     t = np.asarray(log.t) - log.t[0]
     k5 = int(np.searchsorted(t, 5.0))
     row = jax.tree_util.tree_map(lambda a: a[k5], steps)
-    lin = jax.jit(linearize)(model, params, res.filtered.mean[k5 - 1], row.u, row.t - row.dt, row.dt)
+    lin = jax.jit(linearize)(model, params, res.filtered.mean[k5 - 1], row.u, row.t - row.dt,
+                             row.dt)
     tr = np.trace(np.asarray(res.filtered.cov), axis1=1, axis2=2)
     half = len(t) // 2
     slope = (tr[-1] - tr[half]) / (t[-1] - t[half])
@@ -60,7 +61,8 @@ def measure(log: io.Log, meas: str) -> Findings:
 
     return Findings(
         rank_5s=int(observability_rank(lin.A, lin.Z)),
-        trace_1s=float(tr[int(np.searchsorted(t, 1.0))]), trace_3s=float(tr[int(np.searchsorted(t, 3.0))]),
+        trace_1s=float(tr[int(np.searchsorted(t, 1.0))]),
+        trace_3s=float(tr[int(np.searchsorted(t, 3.0))]),
         trace_end=float(tr[-1]), trace_slope=float(slope),
         position_error=first_last(2, 2), velocity_error=first_last(5, 5), z_error=first_last(1, 1),
     )
@@ -75,7 +77,8 @@ def main(paths: list[str]) -> None:
         log = io.read_log(path, require_truth=True)
         for meas in ("FULL", "ACC"):
             f = measure(log, meas)
-            print(f"| {path.split('/')[-1]} | {meas} | {f.rank_5s} | {f.trace_1s:.3g} | {f.trace_3s:.3g} | "
+            print(f"| {path.split('/')[-1]} | {meas} | {f.rank_5s} | "
+                  f"{f.trace_1s:.3g} | {f.trace_3s:.3g} | "
                   f"{f.trace_end:.3g} | {f.trace_slope:.3g} | {_pair(f.position_error)} | "
                   f"{_pair(f.velocity_error)} | {_pair(f.z_error)} |")
 

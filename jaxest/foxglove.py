@@ -96,8 +96,10 @@ def poses(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray) 
     q_Timu = rotations.multiply(rotations.about(2, log.torso_yaw),
                                 rotations.tilt(beta[:, 0], beta[:, 1]))
     alpha = np.asarray(log.foot_tilt_correction, np.float64)
-    right = (np.asarray(log.right_foot_position, np.float64), rotations.tilt(alpha[:, 0], alpha[:, 2]))
-    left = (np.asarray(log.left_foot_position, np.float64), rotations.tilt(alpha[:, 1], alpha[:, 3]))
+    right = (np.asarray(log.right_foot_position, np.float64),
+             rotations.tilt(alpha[:, 0], alpha[:, 2]))
+    left = (np.asarray(log.left_foot_position, np.float64),
+            rotations.tilt(alpha[:, 1], alpha[:, 3]))
     com = (p_wI + rotations.rotate(q_wI, com_position),
            rotations.multiply(q_wI, rotations.multiply(q_IT, q_Timu)))
     return Poses((p_wI, q_wI), (p_IT, q_IT), (np.asarray(log.com_position, np.float64), q_Timu),

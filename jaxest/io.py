@@ -21,9 +21,9 @@ Alignment: a sensor message belongs to the last ``/plan`` step at or before its 
 (``np.searchsorted(t_plan, t_sensor, side="right") - 1``). Messages before the first step are
 dropped (counted in :attr:`Log.dropped`). Non-finite samples are skipped (counted in
 :attr:`Log.skipped`) before alignment, and so are finite samples beyond the plausibility limits
-:data:`SENSOR_LIMITS` (counted in :attr:`Log.implausible`); of several finite samples in one step the latest is used
-and the others are counted in :attr:`Log.merged`. A step without a usable sample holds NaN and
-its mask is False.
+:data:`SENSOR_LIMITS` (counted in :attr:`Log.implausible`); of several finite samples in one
+step the latest is used and the others are counted in :attr:`Log.merged`. A step without a
+usable sample holds NaN and its mask is False.
 
 Performance: the MCAP records are framed here with :mod:`struct` (the ``mcap`` package parses
 schema, channel and metadata records; its per-message readers cost 3-6 us a message, more than
@@ -1680,9 +1680,13 @@ def write_estimate(
         path: output MCAP file.
         t: (T,) plan ``log_time`` of each step; pass the input's integer ns (``Log.t_ns``) so
             the timestamps match exactly (float seconds are accepted and rounded to ns).
-        x_V, x_S: (T, 6) filtered states (phi, z, y|x, dphi, dz, dy|dx) [rad, m, m, rad/s, m/s].
-        P_V_diag, P_S_diag: (T, 6) covariance diagonals (squared units of the states).
-        com_position, com_velocity: (T, 3) COM in I [m, m/s].
+        x_V: (T, 6) filtered front-view states (phi, z, y, dphi, dz, dy) [rad, m, m, rad/s,
+            m/s, m/s].
+        x_S: (T, 6) filtered side-view states (phi, z, x, dphi, dz, dx).
+        P_V_diag: (T, 6) covariance diagonal of x_V (squared units of the states).
+        P_S_diag: (T, 6) covariance diagonal of x_S.
+        com_position: (T, 3) COM in I [m].
+        com_velocity: (T, 3) COM velocity in I [m/s].
         extra_topics: optional ``{topic: {field: (T, ...) array}}`` written on the same
             timestamps; each topic gets a jsonschema named ``jaxest.<CamelCaseTopic>`` (e.g.
             ``/smoothed`` -> ``jaxest.Smoothed``) unless given as ``(schema_name, {field: arr})``.
@@ -1751,7 +1755,8 @@ def read_topics(path: str | os.PathLike, topics: Sequence[str]) -> dict:
                 rows[channel.topic].append(json.loads(message.data))
                 times[channel.topic].append(message.log_time)
     except Exception as exc:  # the mcap reader raises many types for a broken file
-        raise LogFormatError(str(path), f"cannot read MCAP file ({type(exc).__name__}: {exc})") from exc
+        raise LogFormatError(str(path),
+                             f"cannot read MCAP file ({type(exc).__name__}: {exc})") from exc
     out = {}
     for t in topics:
         if not rows[t]:

@@ -471,7 +471,8 @@ def estimator_config(
         raise SettingError(str(exc)) from None
 
 
-def fitted_differences(config: E.EstimatorConfig, tuned: dict | None) -> list[tuple[str, object, object]]:
+def fitted_differences(config: E.EstimatorConfig,
+                       tuned: dict | None) -> list[tuple[str, object, object]]:
     """``(setting, fitted, used)`` for each setting of ``config`` other than the one the tuned
     file was fitted with (its ``config``; ``reset`` does not count): a fit's noise is right
     for its own estimator only, so the commands warn about each."""
@@ -527,7 +528,8 @@ def filter_log(
     """
     import dataclasses
 
-    if compilation_cache and cache.programs_dir() is None and not jax.config.jax_compilation_cache_dir:
+    if (compilation_cache and cache.programs_dir() is None
+            and not jax.config.jax_compilation_cache_dir):
         cache.enable_compilation_cache()
 
     tuned = load_params(params) if isinstance(params, (str, Path)) else (

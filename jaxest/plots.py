@@ -34,7 +34,8 @@ def plot_estimate_figure(estimate: str | Path, log: str | Path | io.Log | None =
     return fig
 
 
-def plot_estimate(est_path: str | Path, out: str | Path, log_path: str | Path | None = None) -> dict:
+def plot_estimate(est_path: str | Path, out: str | Path,
+                  log_path: str | Path | None = None) -> dict:
     """Draw the figure (:func:`plot_estimate_figure`) and write it to ``out`` (PNG, written
     whole: a temporary file renamed into place); returns the phase lags it printed
     ({'V': s, 'S': s} or {}). matplotlib's backend is left as it is."""

@@ -13,7 +13,8 @@ from jaxest import io
 EPOCH_NS = 1_700_000_000 * 10**9
 
 
-def _to_steps(t_plan_ns: np.ndarray, t_ns: np.ndarray, values: dict) -> tuple[dict, np.ndarray, np.ndarray]:
+def _to_steps(t_plan_ns: np.ndarray, t_ns: np.ndarray,
+              values: dict) -> tuple[dict, np.ndarray, np.ndarray]:
     """Align samples to plan steps: a sample belongs to the last plan step at or before its
     time; when several fall into one step, the latest is kept. Returns ``(values (T, ...),
     mask (T,), sample times (T,) ns)``."""

@@ -65,38 +65,13 @@ def check(data: Any, source: str = "parameter file") -> dict:
         raise TunedFileError(f"{source}: unsupported tuned-parameter version "
                              f"{data.get('version')!r} (this jaxest reads version {VERSION})")
     for key in VARIANCES:
-        values = data.get(key)
-        if values is None:
-            if key != "P0_diag":
-                raise TunedFileError(f"{source}: parameter file has no {key!r}")
-            continue
-        if not isinstance(values, list) or not values:
-            raise TunedFileError(f"{source}: {key} is not a list of variances")
-        for i, v in enumerate(values):
-            if not (_number(v) and v > 0):
-                raise TunedFileError(f"{source}: {key}[{i}] = {v!r} is not a positive finite "
-                                     "variance")
+        _check_variances(data, key, source)
     if "P0_diag" in data and len(data["P0_diag"]) != len(data["Q_diag"]):
         raise TunedFileError(f"{source}: P0_diag has {len(data['P0_diag'])} entries, "
                              f"Q_diag {len(data['Q_diag'])}")
     for name in ("Q", "R"):
-        full = data.get(f"{name}_full")
-        if full is None:
-            continue
-        diag = data[f"{name}_diag"]
-        n = len(diag)
-        if not (isinstance(full, list) and len(full) == n
-                and all(isinstance(row, list) and len(row) == n for row in full)):
-            raise TunedFileError(f"{source}: {name}_full is not a {n} x {n} matrix "
-                                 f"(the size of {name}_diag)")
-        for i, row in enumerate(full):
-            for j, v in enumerate(row):
-                if not _number(v):
-                    raise TunedFileError(f"{source}: {name}_full[{i}][{j}] = {v!r} is not a "
-                                         "finite number")
-            if not math.isclose(row[i], diag[i], rel_tol=1e-9):
-                raise TunedFileError(f"{source}: {name}_full[{i}][{i}] = {row[i]!r} differs "
-                                     f"from {name}_diag[{i}] = {diag[i]!r}")
+        if data.get(f"{name}_full") is not None:
+            _check_full(data[f"{name}_full"], data[f"{name}_diag"], name, source)
     paths = data.get("model_paths", {})
     for name, factor in data.get("model_multipliers", {}).items():
         if not (_number(factor) and factor > 0):
@@ -106,6 +81,36 @@ def check(data: Any, source: str = "parameter file") -> dict:
             raise TunedFileError(f"{source}: model_multipliers scales {name!r} but "
                                  "model_paths has no entry for it")
     return dict(data)
+
+
+def _check_variances(data: Mapping, key: str, source: str) -> None:
+    values = data.get(key)
+    if values is None:
+        if key != "P0_diag":
+            raise TunedFileError(f"{source}: parameter file has no {key!r}")
+        return
+    if not isinstance(values, list) or not values:
+        raise TunedFileError(f"{source}: {key} is not a list of variances")
+    for i, v in enumerate(values):
+        if not (_number(v) and v > 0):
+            raise TunedFileError(f"{source}: {key}[{i}] = {v!r} is not a positive finite "
+                                 "variance")
+
+
+def _check_full(full: Any, diag: list, name: str, source: str) -> None:
+    n = len(diag)
+    if not (isinstance(full, list) and len(full) == n
+            and all(isinstance(row, list) and len(row) == n for row in full)):
+        raise TunedFileError(f"{source}: {name}_full is not a {n} x {n} matrix "
+                             f"(the size of {name}_diag)")
+    for i, row in enumerate(full):
+        for j, v in enumerate(row):
+            if not _number(v):
+                raise TunedFileError(f"{source}: {name}_full[{i}][{j}] = {v!r} is not a "
+                                     "finite number")
+        if not math.isclose(row[i], diag[i], rel_tol=1e-9):
+            raise TunedFileError(f"{source}: {name}_full[{i}][{i}] = {row[i]!r} differs "
+                                 f"from {name}_diag[{i}] = {diag[i]!r}")
 
 
 def read(path: str | os.PathLike) -> dict:

@@ -142,7 +142,8 @@ coordinate and health figure (units: `docs/bring_your_own_robot.md`); `jaxest.lo
 reads the same table from a file that `jaxest filter` wrote."""),
 ("code", """\
 run = jaxest.filter_log(path)
-print("largest difference to the step-by-step estimate:", np.abs(run.estimate.mean - est.mean).max())
+print("largest difference to the step-by-step estimate:",
+      np.abs(run.estimate.mean - est.mean).max())
 df = run.frame()
 df[["z_V", "z_S", "dz_V", "dz_S", "com_z", "nis"]].describe()"""),
 ("md", """\
@@ -161,7 +162,8 @@ for key in evaluation.STATES:
     r = err.table[key]
     rows.append([key, r["unit"], r["rmse"], r["reference"], r["reference_rmse"],
                  r["rmse"] / r["reference_rmse"]])
-table(["state", "unit", "filter RMSE", "reference", "reference RMSE", "filter / reference"], rows)"""),
+table(["state", "unit", "filter RMSE", "reference", "reference RMSE", "filter / reference"],
+      rows)"""),
 ("md", """\
 The filter halves the inclination error of the IMU's own angle, takes the rate error to a third
 of the gyro's, keeps the height within a millimetre and its rate well below the true rate's
@@ -382,7 +384,8 @@ q_ratio = np.diagonal(noise1.Q) / np.diagonal(noise0.Q)
 r_ratio = np.diagonal(noise1.R) / np.diagonal(noise0.R)
 fig, ax = plt.subplots(1, 2, figsize=(13, 3.2), sharey=True)
 x = np.arange(6)
-for a, ratio, title in ((ax[0], q_ratio, "Q (process noise)"), (ax[1], r_ratio, "R (measurement noise, z_full)")):
+for a, ratio, title in ((ax[0], q_ratio, "Q (process noise)"),
+                        (ax[1], r_ratio, "R (measurement noise, z_full)")):
     a.bar(x - 0.2, ratio[:6], 0.4, label="front plane V")
     a.bar(x + 0.2, ratio[6:], 0.4, label="side plane S")
     a.axhline(1.0, color="k", lw=0.8)
@@ -412,7 +415,8 @@ before = pipeline.estimate_steps([windows[n] for n in names], [params[n] for n i
                                  config, chunk=N)
 after = pipeline.estimate_steps([windows[n] for n in names], [params[n] for n in names], noise1,
                                 config, chunk=N)
-print(f"filtered 2 x {len(names)} windows in {time.perf_counter() - t0:.1f} s (compilation included)")
+print(f"filtered 2 x {len(names)} windows in {time.perf_counter() - t0:.1f} s "
+      f"(compilation included)")
 
 
 def summary(est, name):
@@ -460,10 +464,10 @@ How to read this: the likelihood rewards a filter whose innovations match the co
 predicts for them; it never sees the state error. So the NLL can fall, on the held-out window as
 on the training windows, while the RMSE of some states rises, and while the state covariance
 stays far from calibrated (e^2/P far below 1: the thesis's presets are very pessimistic, and
-20 steps move a log-variance by a few units at most). When the truth is there (simulated logs), `tuning.truth_objective` fits a weighted
-RMSE plus a NEES calibration term instead (`jaxest tune --objective truth`), and
-`tuning.rate_objective` the thesis's own aim, a smooth rate with a small lag; both plug into the
-same `tuning.fit`.
+20 steps move a log-variance by a few units at most). When the truth is there (simulated logs),
+`tuning.truth_objective` fits a weighted RMSE plus a NEES calibration term instead
+(`jaxest tune --objective truth`), and `tuning.rate_objective` the thesis's own aim, a smooth
+rate with a small lag; both plug into the same `tuning.fit`.
 
 ## 5. Save the fitted parameters
 
@@ -638,8 +642,8 @@ for name in ("FULL", "KMS"):
     e = rmse(mean, walk, keys=("phi", "dphi", "z", "v", "pos"))
     lag = plots.phase_lag(mean[:, 9], gyro[:, 1], dt)
     gap = np.sqrt(np.mean((mean[:, 9] - gyro[:, 1]) ** 2))
-    rows.append(["KON" if name == "FULL" else "KMS", e["phi_V"], e["phi_S"], e["dphi_V"], e["dphi_S"],
-                 e["z_S"], e["v_S"], e["pos_S"], 1e3 * lag, gap])
+    rows.append(["KON" if name == "FULL" else "KMS", e["phi_V"], e["phi_S"], e["dphi_V"],
+                 e["dphi_S"], e["z_S"], e["v_S"], e["pos_S"], 1e3 * lag, gap])
 table(["model (z_full)", "phi_V", "phi_S", "dphi_V", "dphi_S", "z_S", "dx_S", "x_S",
        "rate lag behind gyro [ms]", "RMS(rate - gyro) [rad/s]"], rows)
 
@@ -742,7 +746,8 @@ rows = []
 for plane, i in (("V", 0), ("S", 6)):
     e_in, e_out = rmse(push, lg, window=during), rmse(push, lg, window=before)
     rows.append([plane, np.abs(truth12(lg)[during, i + 3]).max(), np.abs(push[during, i + 3]).max(),
-                 e_out[f"dphi_{plane}"], e_in[f"dphi_{plane}"], e_out[f"v_{plane}"], e_in[f"v_{plane}"],
+                 e_out[f"dphi_{plane}"], e_in[f"dphi_{plane}"],
+                 e_out[f"v_{plane}"], e_in[f"v_{plane}"],
                  e_out[f"z_{plane}"], e_in[f"z_{plane}"]])
 table(["plane", "peak abs(dphi) truth [rad/s]", "peak abs(dphi) estimate", "dphi RMSE before",
        "push + 0.5 s", "v RMSE before", "push + 0.5 s", "z RMSE before", "push + 0.5 s"], rows)
@@ -777,9 +782,9 @@ and a 4 cm board lying across the path from x = 1.86 to 3.06 m. The simulator's 
 controller raises each foot that lands on the board and logs the raise as
 `foot_height_correction`, the input of eq. 3.40/3.41. T stays at the planned flat-ground
 foothold, so the true COM height keeps to its plan on the board as on the floor (within 2 mm):
-any change in the estimated height is an error of the estimate. The estimator is told nothing about the board; its contact model
-keeps the ground at z_I = 0. Both models run on the programs compiled above, the 5000 steps in
-two pieces."""),
+any change in the estimated height is an error of the estimate. The estimator is told nothing
+about the board; its contact model keeps the ground at z_I = 0. Both models run on the programs
+compiled above, the 5000 steps in two pieces."""),
 ("code", """\
 from jaxest.biped.gait import scenario
 
@@ -815,7 +820,8 @@ for name, (mean, cz) in over.items():
                      (f"after, {T_DOWN:.1f}–{tb[-1]:.0f} s", after_board)):
         e = rmse(mean, board, window=w)
         rows.append([name, label, *(1e3 * np.abs(a[w]).max() for a in (err[:, 1], err[:, 7], ez)),
-                     1e3 * e["phi_V"], 1e3 * e["phi_S"], e["dphi_V"], e["dphi_S"], e["v_V"], e["v_S"]])
+                     1e3 * e["phi_V"], 1e3 * e["phi_S"], e["dphi_V"], e["dphi_S"],
+                     e["v_V"], e["v_S"]])
 table(["model (z_full)", "window", "max abs z_V error [mm]", "z_S [mm]", "COM z [mm]",
        "phi_V RMSE [mrad]", "phi_S [mrad]", "dphi_V RMSE [rad/s]", "dphi_S", "dy_V RMSE [m/s]",
        "dx_S"], rows)
@@ -866,9 +872,10 @@ its planned course over the board, while KON's estimate rises by up to about 6 c
 8.4 s, when the last foot has left it (it lands on the floor at 8.8 s). Meanwhile its rate
 errors triple and its horizontal-velocity errors grow from below 1 mm/s to 0.1-0.2 m/s. Its
 contact model has no board: the ground stays at z_I = 0 while the height corrections raise
-the feet by 4 cm. The inclinations are untouched (RMSE about 0.5 mrad in every window, both models). KMS, without
-a contact model, keeps its rate error on the board, but its heights drift anyway (by 0.3 m
-before the board and 1.2 m at the end, sec. 2), so the board cannot be seen in them."""),
+the feet by 4 cm. The inclinations are untouched (RMSE about 0.5 mrad in every window, both
+models). KMS, without a contact model, keeps its rate error on the board, but its heights drift
+anyway (by 0.3 m before the board and 1.2 m at the end, sec. 2), so the board cannot be seen in
+them."""),
 ("md", """\
 ## 6. The external-force extension (thesis ch. 5)
 

@@ -28,7 +28,8 @@ import pytest  # noqa: E402
 import jaxest  # noqa: E402, F401
 from jaxest import cache as _cache  # noqa: E402
 
-if Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).is_dir():  # entries a stopped run left half-written
+# entries a stopped run left half-written
+if Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).is_dir():
     _cache.repair(Path(os.environ["JAX_COMPILATION_CACHE_DIR"]))
 
 

@@ -83,7 +83,8 @@ def test_a_bad_log_is_reported_and_the_rest_are_filtered(logs, tmp_path, caplog)
     assert r.exit_code == 3, r.output  # refused inputs outrank the diverged output (1)
     text = r.output
     assert f"broken.mcap: REFUSED: {logs['broken']}: not an MCAP file" in text
-    assert "truncated.mcap: REFUSED: " in text and "truncated" in text.split("truncated.mcap: REFUSED")[1]
+    assert ("truncated.mcap: REFUSED: " in text
+            and "truncated" in text.split("truncated.mcap: REFUSED")[1])
     # refusals and warnings on stderr (and in the log), results and the summary on stdout
     for line in ("broken.mcap: REFUSED: ", "truncated.mcap: REFUSED: ",
                  "warning: saturated.mcap: /imu: 20 implausible samples skipped"):
@@ -107,8 +108,10 @@ def test_a_bad_log_is_reported_and_the_rest_are_filtered(logs, tmp_path, caplog)
     assert _stale_temporaries(out) == []
 
     # health: the wild log is flagged in the summary, the metadata and per step
-    assert "  diverged: wild.mcap: DIVERGED: innovations far outside their covariance from step" in text
-    assert "saturated.mcap: 500 steps" in text and "health ok" in text.split("saturated.mcap: 500")[1]
+    assert ("  diverged: wild.mcap: DIVERGED: innovations far outside their covariance "
+            "from step") in text
+    assert ("saturated.mcap: 500 steps" in text
+            and "health ok" in text.split("saturated.mcap: 500")[1])
     wild = _meta(out / "wild.mcap")["jaxest.health"]
     assert wild["status"] == "diverged" and int(wild["flags"]) == H.NIS_HIGH
     assert 200 <= int(wild["first_nis_high"]) < 210
@@ -236,7 +239,8 @@ def test_a_non_finite_estimate_is_never_written_silently(logs, tmp_path):
     assert nonfinite.any()
     assert ((flags[nonfinite] & H.NONFINITE) != 0).all()
     meta = _meta(out)["jaxest.health"]
-    assert meta["status"] == "diverged" and int(meta["first_nonfinite"]) == int(np.argmax(nonfinite))
+    assert (meta["status"] == "diverged"
+            and int(meta["first_nonfinite"]) == int(np.argmax(nonfinite)))
     assert meta["description"].startswith("DIVERGED: non-finite state from step")
     assert batch.exit_code([batch.Outcome("a", "b", "diverged", "", "diverged", 1)]) == 1
 
@@ -393,6 +397,7 @@ def test_export_writes_a_table_beside_each_output_also_for_finished_ones(logs, t
     assert r.exit_code == 0 and r.output.count("up to date, skipped") == 2, r.output
     assert (out / "walk.mcap").stat().st_mtime_ns == before
     pq = pd.read_parquet(out / "curve.parquet")
-    np.testing.assert_array_equal(pq.to_numpy(), tables.load_estimate(out / "curve.mcap").to_numpy())
+    np.testing.assert_array_equal(pq.to_numpy(),
+                                  tables.load_estimate(out / "curve.mcap").to_numpy())
     r = runner.invoke(app, ["filter", *two, "-o", str(out), *FAST, "--export", "xlsx"])
     assert r.exit_code == 2

@@ -36,7 +36,8 @@ def short_logs(tmp_path_factory):
 
 def test_filter_one_log_writes_estimate_and_reports_truth_errors(short_logs, tmp_path):
     out = tmp_path / "est.mcap"
-    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--estimator", "thesis", "--theta", "0", "--smooth"])
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out),
+                            "--estimator", "thesis", "--theta", "0", "--smooth"])
     assert r.exit_code == 0, r.output
     assert "RMSE vs truth, filter" in r.output
     topics = pipeline.read_topics(out, ["/estimate", "/smoothed", "/filter_health"])
@@ -53,7 +54,8 @@ def test_filter_batch_to_folder_and_refused_log_gives_exit_3(short_logs, tmp_pat
     bad = tmp_path / "broken.mcap"
     bad.write_bytes(b"this is not an MCAP file")
     out = tmp_path / "out"
-    r = runner.invoke(app, ["filter", *map(str, short_logs), str(bad), "-o", str(out), "--estimator", "thesis", "--theta", "0"])
+    r = runner.invoke(app, ["filter", *map(str, short_logs), str(bad), "-o", str(out),
+                            "--estimator", "thesis", "--theta", "0"])
     assert r.exit_code == 3, r.output
     assert "broken.mcap" in r.output and "not an MCAP file" in r.output
     # the refusal on stderr, the results and the summary (which lists it) on stdout
@@ -73,7 +75,8 @@ def test_several_logs_need_a_folder(short_logs, tmp_path):
 
 def test_plot_and_evaluate(short_logs, tmp_path):
     est = tmp_path / "est.mcap"
-    assert runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(est), "--estimator", "thesis", "--theta", "0"]).exit_code == 0
+    assert runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(est),
+                               "--estimator", "thesis", "--theta", "0"]).exit_code == 0
     fig = tmp_path / "fig.png"
     r = runner.invoke(app, ["plot", str(est), "--log", str(short_logs[0]), "-o", str(fig)])
     assert r.exit_code == 0, r.output
@@ -184,7 +187,8 @@ def test_plot_estimate_figure_leaves_matplotlib_alone(short_logs, tmp_path):
         figs = plt.get_fignums()
         fig = plots.plot_estimate_figure(est_path, log=short_logs[0])
         assert isinstance(fig, Figure) and len(fig.axes) == 6
-        assert set(fig.jaxest_lags) == {"V", "S"} and "lags the measurement" in fig.axes[2].get_title()
+        assert (set(fig.jaxest_lags) == {"V", "S"}
+                and "lags the measurement" in fig.axes[2].get_title())
         assert plots.plot_estimate_figure(est_path).jaxest_lags == {}  # no log: no lags
         mine = Figure()
         axes = mine.subplots(3, 2)
@@ -254,8 +258,8 @@ def test_imu_notch_is_applied_recorded_and_taken_from_a_tuned_file(short_logs, t
     fitted with notches and the external-force states brings both along; a bad spelling is
     refused with exit 2."""
     out = tmp_path / "notched.mcap"
-    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out), "--estimator", "thesis", "--theta", "0",
-                            "--imu-notch", "auto"])
+    r = runner.invoke(app, ["filter", str(short_logs[0]), "-o", str(out),
+                            "--estimator", "thesis", "--theta", "0", "--imu-notch", "auto"])
     assert r.exit_code == 0, r.output
     line = "angular_velocity 52 Hz; linear_acceleration 52 Hz"
     assert f"IMU notches: {line}" in r.output

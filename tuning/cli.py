@@ -193,8 +193,9 @@ def tune_command(
     ``patience``). model, meas, external_force: the estimator variant. objective: "nll"
     (innovation likelihood of the sensor components, any log), "nll_all" (of every
     component, with :func:`tuning.objectives.estimate_aware_innovation_cov`), "truth"
-    (weighted RMSE + NEES calibration, synthetic logs with /truth), "rate" (smooth, low-lag rotation rate). steps, lr, batch_size, seed,
-    warmup: the optimiser. resume / checkpoint: npz checkpoint to continue from / to write.
+    (weighted RMSE + NEES calibration, synthetic logs with /truth), "rate" (smooth, low-lag
+    rotation rate). steps, lr, batch_size, seed, warmup: the optimiser. resume / checkpoint:
+    npz checkpoint to continue from / to write.
     remat_chunk: steps per rematerialised chunk (long logs). source: "SIM"/"REAL" presets
     (default from the log). kind: "diag" or "cholesky"; share_planes: one block for V and S;
     fit_p0: also fit diag(P0); model_params: e.g. ("c_cont", "d_cont") multipliers. theta:

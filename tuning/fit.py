@@ -169,8 +169,8 @@ def load_checkpoint(path: str, theta_template: PyTree, opt_template: PyTree) -> 
         for name, tmpl in (("theta", theta_template), ("opt_state", opt_template),
                            ("best_theta", theta_template)):
             leaves, treedef = jax.tree_util.tree_flatten(tmpl)
-            new = [jnp.asarray(z[f"{name}/{i}"], dtype=jnp.asarray(l).dtype)
-                   for i, l in enumerate(leaves)]
+            new = [jnp.asarray(z[f"{name}/{i}"], dtype=jnp.asarray(leaf).dtype)
+                   for i, leaf in enumerate(leaves)]
             if f"{name}/{len(leaves)}" in z.files:
                 raise ValueError(f"{path}: checkpoint does not match this problem ({name})")
             out[name] = jax.tree_util.tree_unflatten(treedef, new)

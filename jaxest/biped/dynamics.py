@@ -128,7 +128,8 @@ def plane_input(
     external_force: Any = None,
     ground_height: Any = None,
 ) -> PlaneInput:
-    """Map the fields of a ``jaxest.Plan`` (and ``jaxest.Wrench``) message onto a :class:`PlaneInput`.
+    """Map the fields of a ``jaxest.Plan`` (and ``jaxest.Wrench``) message onto a
+    :class:`PlaneInput`.
 
     Args:
         plan: a mapping or an object with the LOG_FORMAT.md ``jaxest.Plan`` field names:
@@ -140,9 +141,10 @@ def plane_input(
             (alpha_rV, alpha_lV, alpha_rS, alpha_lS); optional ``foot_height_correction``
             (..., 2) = (Δr_E3, Δr_F3) (zeros if absent). Leading axes (e.g. time) are kept.
         plane: ``"V"`` or ``"S"``.
-        right_wrench, left_wrench: mappings/objects with ``force`` and ``torque`` (..., 3), the
-            wrench of the foot on the robot at K / L in T (``jaxest.Wrench``); ``None`` gives
-            zeros (KON does not use them).
+        right_wrench: a mapping/object with ``force`` and ``torque`` (..., 3), the wrench of
+            the right foot on the robot at K in T (``jaxest.Wrench``); ``None`` gives zeros
+            (KON does not use it).
+        left_wrench: the same for the left foot at L.
         external_force: (..., 3) force at the COM in I [N], default zeros.
         ground_height: (..., 4) ground height under A, B, C, D [m], default zeros.
 
@@ -180,7 +182,8 @@ def plane_input(
 
     F_K, M_K = wrench(right_wrench)
     F_L, M_L = wrench(left_wrench)
-    F_ext = zeros3 if external_force is None else jnp.broadcast_to(_arr(external_force), r_com.shape)
+    F_ext = (zeros3 if external_force is None
+             else jnp.broadcast_to(_arr(external_force), r_com.shape))
     lead4 = r_com.shape[:-1] + (4,)
     ground = (jnp.zeros(lead4, dtype=jnp.float64) if ground_height is None
               else jnp.broadcast_to(_arr(ground_height), lead4))
@@ -333,7 +336,8 @@ def applied_wrench_kon(
 ) -> tuple[Array, Array]:
     """Applied force and moment (about the COM) of the KON model in I, eq. D.32, D.36.
 
-    F_e = F_G + sum_j F_j (+ F_ext, a push at the COM),   M_e = sum_j (r_j - r_COM) x F_j,  j in {A, B, C, D}.
+    F_e = F_G + sum_j F_j (+ F_ext, a push at the COM),
+    M_e = sum_j (r_j - r_COM) x F_j,  j in {A, B, C, D}.
     Returns ((3,) [N], (3,) [N m]).
     """
     F = contact_point_forces(x, u, params, plane, exact_friction=exact_friction)
@@ -393,7 +397,8 @@ def _solve(Minv_or_M: Array, h: Array, mass_solve: str) -> Array:
     return jnp.linalg.solve(Minv_or_M, h)
 
 
-def _mass_operator(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane, mass_solve: str) -> Array:
+def _mass_operator(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane,
+                   mass_solve: str) -> Array:
     if mass_solve == "closed":
         return mass_matrix_inverse(x, u, robot, plane)
     if mass_solve == "linalg":
@@ -402,7 +407,8 @@ def _mass_operator(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane, ma
 
 
 def accelerations_kms(
-    x: Array, u: PlaneInput, params: BipedParams | RobotParams, plane: Plane, *, mass_solve: str = "closed"
+    x: Array, u: PlaneInput, params: BipedParams | RobotParams, plane: Plane, *,
+    mass_solve: str = "closed"
 ) -> Array:
     """ddq_i = M_i^{-1} h_i of the KMS model (eq. D.49 with D.20–D.23), shape (3,)."""
     robot = params.robot if isinstance(params, BipedParams) else params
@@ -476,7 +482,8 @@ def f_kon(
     """
     del t
     x = _arr(x)
-    ddq = accelerations_kon(x, u, params, plane, exact_friction=exact_friction, mass_solve=mass_solve)
+    ddq = accelerations_kon(x, u, params, plane, exact_friction=exact_friction,
+                            mass_solve=mass_solve)
     return jnp.concatenate([x[3:6], ddq])
 
 

@@ -169,7 +169,8 @@ def config_to_dict(config: EstimatorConfig) -> dict:
         if hasattr(v, "_asdict"):  # ThetaConfig
             v = dict(v._asdict())
         elif dataclasses.is_dataclass(v):  # NotchConfig
-            v = {k: list(x) if isinstance(x, tuple) else x for k, x in dataclasses.asdict(v).items()}
+            v = {k: list(x) if isinstance(x, tuple) else x
+                 for k, x in dataclasses.asdict(v).items()}
         out[f.name] = v
     name = next((k for k, c in ESTIMATORS.items() if c == config),
                 "robust" if config.meas == "IMU" else "thesis")

@@ -346,7 +346,8 @@ def _world(g: GaitParams, fh: Array, n_max: int, t: Array) -> Array:
     resp = _lipm_ramp(t - t_a, omega) - _lipm_ramp(t - t_b, omega)  # (n_seg,)
     com_xy = P0 + jnp.sum(slope * resp[:, None], axis=0)
     com_z = h + _f(g.com_bob) * env * jnp.cos(2.0 * ph)
-    beta = jnp.stack([_f(g.torso_roll) * env * jnp.sin(ph), _f(g.torso_pitch) * env * jnp.sin(2.0 * ph)])
+    beta = jnp.stack([_f(g.torso_roll) * env * jnp.sin(ph),
+                      _f(g.torso_pitch) * env * jnp.sin(2.0 * ph)])
 
     def foot(parity: int) -> tuple[Array, Array, Array]:
         b = _foot_blend(tm, t, parity)

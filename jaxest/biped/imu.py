@@ -489,8 +489,11 @@ def plane_accelerations(
         are used (the "current state vector" of appendix E: the caller chooses the estimate or
         the prediction).
       x_S: [..., 6] side-view state (phi_S, z_S, x_S, dphi_S, dz_S, dx_S); only phi_S, dphi_S.
-      com_position, com_velocity, com_acceleration: [..., 3], ideal COM trajectory in T.
-      ddphi_V, ddphi_S: [...] rad/s^2, angular accelerations for eq. E.9 (default 0).
+      com_position: [..., 3], ideal COM position in T.
+      com_velocity: [..., 3], its velocity.
+      com_acceleration: [..., 3], its acceleration.
+      ddphi_V: [...] rad/s^2, front-view angular acceleration for eq. E.9 (default 0).
+      ddphi_S: [...] rad/s^2, side-view angular acceleration (default 0).
 
     Returns:
       ``(acceleration_V, acceleration_S)``, each [..., 3] in I. Of these the estimator uses
@@ -550,12 +553,14 @@ def imu_measurements(
     Args:
       sample: :class:`ImuSample` (``/imu`` fields).
       plan: :class:`ImuPlan` (``/plan`` fields; :meth:`ImuPlan.from_plan` builds one).
-      x_V, x_S: [..., 6] per-plane states; their angles and angular rates enter eq. E.6/E.7
-        (the thesis uses the current estimate).
+      x_V: [..., 6] front-view state; its angle and angular rate enter eq. E.6/E.7 (the
+        thesis uses the current estimate).
+      x_S: [..., 6] side-view state, the same.
       gamma: weighting of eq. E.8 (table F.3: 0.5).
       g: gravitational acceleration, m/s^2.
       approximation: ``"full"`` or ``"thesis"`` (eq. E.5's yaw-only rotation), see module doc.
-      ddphi_V, ddphi_S: angular accelerations for eq. E.9 (the thesis uses 0).
+      ddphi_V: front-view angular acceleration for eq. E.9 (the thesis uses 0).
+      ddphi_S: side-view angular acceleration (the thesis uses 0).
 
     Returns:
       :class:`ImuMeasurements` with the eq. 3.28 quantities; ``.z_acc_V``/``.z_acc_S`` stack

@@ -174,7 +174,8 @@ def axis_vector(value: Array, plane: Plane) -> Array:
 
 
 def omega_T(dphi: Array, plane: Plane) -> Array:
-    """Angular velocity of Ti, omega_TV = (-dphi_V, 0, 0) (B.6) / omega_TS = (0, dphi_S, 0) (B.26)."""
+    """Angular velocity of Ti, omega_TV = (-dphi_V, 0, 0) (B.6) / omega_TS = (0, dphi_S, 0)
+    (B.26)."""
     return axis_vector(dphi, plane)
 
 
@@ -367,9 +368,11 @@ def contact_offsets(robot: RobotParams, plane: Plane) -> Array:
     _check_plane(plane)
     z = jnp.zeros_like(jnp.asarray(robot.b1, dtype=jnp.float64))
     if plane == "V":
-        rows = [[z, -robot.b2 + z, z], [z, robot.b1 + z, z], [z, -robot.b1 + z, z], [z, robot.b2 + z, z]]
+        rows = [[z, -robot.b2 + z, z], [z, robot.b1 + z, z],
+                [z, -robot.b1 + z, z], [z, robot.b2 + z, z]]
     else:
-        rows = [[-robot.l1 + z, z, z], [robot.l2 + z, z, z], [-robot.l1 + z, z, z], [robot.l2 + z, z, z]]
+        rows = [[-robot.l1 + z, z, z], [robot.l2 + z, z, z],
+                [-robot.l1 + z, z, z], [robot.l2 + z, z, z]]
     return _mat(rows)
 
 
@@ -381,7 +384,8 @@ def _front(horizontal: Array, vertical: Array = 0.0) -> Array:
     return jnp.stack([z, h, z + vertical], -1)
 
 
-def contact_points(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) -> tuple[Array, Array]:
+def contact_points(x: Array, u: PlaneInput, robot: RobotParams,
+                   plane: Plane) -> tuple[Array, Array]:
     """Positions and velocities in I of the contact points A, B, C, D, each (4, 3).
 
     r_j = r_E|F + A_IE|IF(phi + alpha) o_j                              (B.42–B.45, B.62–B.65)
@@ -408,7 +412,8 @@ def contact_points(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) ->
     return r, dr
 
 
-def contact_gaps(x: Array, u: PlaneInput, robot: RobotParams, plane: Plane) -> tuple[Array, Array, Array]:
+def contact_gaps(x: Array, u: PlaneInput, robot: RobotParams,
+                 plane: Plane) -> tuple[Array, Array, Array]:
     """Contact inputs (g_N, dg_N, dg_T) of A, B, C, D, each (4,), eq. D.34 / D.35.
 
     g_N = I r_j,3 - ground_j (height above the ground, z_I = 0 unless ``u.ground`` raises it),

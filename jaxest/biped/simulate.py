@@ -476,9 +476,9 @@ def state_derivative(params: TruthParams, x: Array, u: StepInput, t: Array) -> A
 
 def _is_zero(tree: Any) -> bool:
     leaves = jax.tree_util.tree_leaves(
-        tree, is_leaf=lambda l: isinstance(l, jax.custom_derivatives.SymbolicZero)
+        tree, is_leaf=lambda leaf: isinstance(leaf, jax.custom_derivatives.SymbolicZero)
     )
-    return all(isinstance(l, jax.custom_derivatives.SymbolicZero) for l in leaves)
+    return all(isinstance(leaf, jax.custom_derivatives.SymbolicZero) for leaf in leaves)
 
 
 def _instantiate(primal: Any, tangent: Any) -> Any:
@@ -486,7 +486,7 @@ def _instantiate(primal: Any, tangent: Any) -> Any:
         lambda p, d: jnp.zeros(jnp.shape(p), jnp.result_type(p))
         if isinstance(d, jax.custom_derivatives.SymbolicZero) else d,
         primal, tangent,
-        is_leaf=lambda l: isinstance(l, jax.custom_derivatives.SymbolicZero),
+        is_leaf=lambda leaf: isinstance(leaf, jax.custom_derivatives.SymbolicZero),
     )  # fmt: skip
 
 
@@ -634,8 +634,10 @@ def simulate(
         controller: :class:`TiltController` gains.
         substeps: implicit-Euler sub-steps per plan step (static; even, so that 1 kHz and
             200 Hz samples fall on the sub-step grid at dt = 2 ms).
-        dt, imu_rate [Hz], ft_rate [Hz], theta (theta-method parameter, 1 = implicit Euler):
-            static.
+        dt: [s] plan step (static).
+        imu_rate: [Hz] IMU sample rate (static).
+        ft_rate: [Hz] force-sensor sample rate (static).
+        theta: theta-method parameter, 1 = implicit Euler (static).
     Returns: :class:`SimLog`; jit-compiled, pure, vmappable over key / gait / disturbance /
     sensors / controller leaves.
     """

@@ -65,9 +65,10 @@ def observability_rank(A: Array, Z: Array, rtol: float | None = None) -> Array:
     ``rtol * s_max`` count as zero (default ``rtol = n m * eps``).
     Returns a () int array; ``n`` means the linearised system is fully observable.
     """
-    O = observability_matrix(A, Z)
-    O = O / jnp.maximum(jnp.linalg.norm(O, axis=0, keepdims=True), jnp.finfo(O.dtype).tiny)
-    s = jnp.linalg.svd(O, compute_uv=False)
+    obs = observability_matrix(A, Z)
+    obs = obs / jnp.maximum(jnp.linalg.norm(obs, axis=0, keepdims=True),
+                            jnp.finfo(obs.dtype).tiny)
+    s = jnp.linalg.svd(obs, compute_uv=False)
     if rtol is None:
-        rtol = max(O.shape) * float(jnp.finfo(O.dtype).eps)
+        rtol = max(obs.shape) * float(jnp.finfo(obs.dtype).eps)
     return jnp.sum(s > rtol * s[0])

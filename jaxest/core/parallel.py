@@ -262,7 +262,8 @@ def parallel_filter(
 
 
 # ------------------------------------------------------------------------------- smoothing
-def _smoother_element(m: Array, P: Array, m_pred: Array, P_pred: Array, A: Array) -> SmootherElement:
+def _smoother_element(m: Array, P: Array, m_pred: Array, P_pred: Array,
+                      A: Array) -> SmootherElement:
     """Element k from the filtered N(m_k, P_k) and the prediction N(m_pred, P_pred) into
     step k+1 through A_{k+1}; unbatched."""
     E = cho_solve(cho_factor(P_pred, lower=True), A @ P).T  # P A^T P_pred^-1

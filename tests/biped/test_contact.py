@@ -105,7 +105,8 @@ def test_breakpoint_values_and_limits():
     np.testing.assert_allclose(s, [0, 0, 0.25, 0.75, 1, 1], atol=1e-15)
     Fc = C.spring_force(jnp.array([1e-3, 0.0, -CP.gN_grenz, -0.01]), CP)
     np.testing.assert_allclose(
-        Fc, [0, 0, 0.5 * CP.c_cont * CP.gN_grenz, CP.c_cont * (0.01 - 0.5 * CP.gN_grenz)], rtol=1e-14
+        Fc, [0, 0, 0.5 * CP.c_cont * CP.gN_grenz, CP.c_cont * (0.01 - 0.5 * CP.gN_grenz)],
+        rtol=1e-14,
     )
     Fd = C.damper_intermediate(jnp.array([1e-3, 0.0, -CP.dgN_grenz]), CP)
     np.testing.assert_allclose(Fd, [0, 0, 0.5 * CP.d_cont * CP.dgN_grenz], rtol=1e-14)
@@ -145,9 +146,15 @@ def test_autodiff_vs_thesis_derivatives_random():
     w = np.concatenate([rng.uniform(-0.005, 0.005, N // 2), rng.uniform(-0.5, 0.5, N - N // 2)])
 
     # components (C.59, C.61, C.63)
-    np.testing.assert_allclose(jax.vmap(jax.grad(_spring))(g), dFc_dg_hand(g), rtol=1e-12, atol=1e-6)
-    np.testing.assert_allclose(jax.vmap(jax.grad(_damper))(v), dFd_ddg_hand(v), rtol=1e-12, atol=1e-8)
-    np.testing.assert_allclose(jax.vmap(jax.grad(_sigma))(g), dsigma_dg_hand(g), rtol=1e-12, atol=1e-8)
+    np.testing.assert_allclose(
+        jax.vmap(jax.grad(_spring))(g), dFc_dg_hand(g), rtol=1e-12, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        jax.vmap(jax.grad(_damper))(v), dFd_ddg_hand(v), rtol=1e-12, atol=1e-8
+    )
+    np.testing.assert_allclose(
+        jax.vmap(jax.grad(_sigma))(g), dsigma_dg_hand(g), rtol=1e-12, atol=1e-8
+    )
 
     # normal force (C.56, C.57, C.60, C.62) and tangential force (C.64–C.66)
     Fd = np.asarray(C.damper_intermediate(v, CP))
@@ -160,7 +167,9 @@ def test_autodiff_vs_thesis_derivatives_random():
     np.testing.assert_allclose(jac_N[0], dfN_dg, rtol=1e-11, atol=1e-5)
     np.testing.assert_allclose(jac_N[1], dfN_dv, rtol=1e-11, atol=1e-7)
 
-    jac_T = jax.vmap(jax.grad(C.tangential_force, argnums=(0, 1, 2)), in_axes=(0, 0, 0, None))(g, v, w, CP)
+    jac_T = jax.vmap(
+        jax.grad(C.tangential_force, argnums=(0, 1, 2)), in_axes=(0, 0, 0, None)
+    )(g, v, w, CP)
     np.testing.assert_allclose(jac_T[0], mu * dfN_dg, rtol=1e-11, atol=1e-5)  # C.64
     np.testing.assert_allclose(jac_T[1], mu * dfN_dv, rtol=1e-11, atol=1e-7)  # C.65
     np.testing.assert_allclose(jac_T[2], dmu_ddgT_hand(w) * fN, rtol=1e-10, atol=1e-5)  # C.66/C.67
@@ -169,7 +178,8 @@ def test_autodiff_vs_thesis_derivatives_random():
     dmu = jax.vmap(jax.grad(lambda s: C.friction_coefficient(s, CP)))(w)
     np.testing.assert_allclose(dmu, dmu_ddgT_hand(w), rtol=1e-11, atol=1e-9)
     np.testing.assert_allclose(
-        jax.grad(lambda s: C.friction_coefficient(s, CP))(0.0), -2 * CP.mu0 * CP.kappa / np.pi, rtol=1e-14
+        jax.grad(lambda s: C.friction_coefficient(s, CP))(0.0), -2 * CP.mu0 * CP.kappa / np.pi,
+        rtol=1e-14,
     )
 
 
@@ -234,7 +244,8 @@ def test_broadcasting_shapes():
 
 def test_no_nan_gradients_anywhere():
     """Gradients w.r.t. inputs and parameters are finite at breakpoints, 0 and far out."""
-    special = [0.0, -CP.gN_grenz, CP.gN3 / 3, 2 * CP.gN3 / 3, CP.gN3, -CP.dgN_grenz, 1e3, -1e3, 1e-300]
+    special = [0.0, -CP.gN_grenz, CP.gN3 / 3, 2 * CP.gN3 / 3, CP.gN3, -CP.dgN_grenz,
+               1e3, -1e3, 1e-300]
     pts = jnp.array(special)
     G = jnp.broadcast_to(pts[:, None, None], (9, 9, 9)).ravel()
     V = jnp.broadcast_to(pts[None, :, None], (9, 9, 9)).ravel()
@@ -248,7 +259,9 @@ def test_no_nan_gradients_anywhere():
         f = lambda g, v, w, cp: scalar(g, v, w, cp) if not exact else (  # noqa: E731
             C.normal_force(g, v, cp) + C.tangential_force(g, v, w, cp, exact=True)
         )
-        grads = jax.jit(jax.vmap(jax.grad(f, argnums=(0, 1, 2, 3)), in_axes=(0, 0, 0, None)))(G, V, W, CP)
+        grads = jax.jit(
+            jax.vmap(jax.grad(f, argnums=(0, 1, 2, 3)), in_axes=(0, 0, 0, None))
+        )(G, V, W, CP)
         for leaf in jax.tree_util.tree_leaves(grads):
             assert np.all(np.isfinite(np.asarray(leaf)))
     # forward mode too (the EKF uses jacfwd)

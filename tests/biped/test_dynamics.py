@@ -344,7 +344,8 @@ def test_autodiff_jacobian_vs_finite_differences(model, plane):
             # relative to the entry and to its row's scale (rows span 1e0 .. 1e5), plus the
             # finite-difference round-off floor eps |f| / h ~ 2e-10 |f| (rows that vanish)
             fmax = float(np.max(np.abs(np.asarray(f_jit(x, u, model, plane)))))
-            tol = rtol * (np.abs(Ja) + np.max(np.abs(Ja), axis=1, keepdims=True)) + 1e-8 * (1 + fmax)
+            tol = (rtol * (np.abs(Ja) + np.max(np.abs(Ja), axis=1, keepdims=True))
+                   + 1e-8 * (1 + fmax))
             assert np.all(np.abs(Ja - Jf) <= tol), (support, np.max(np.abs(Ja - Jf) / tol))
 
 
@@ -428,7 +429,8 @@ def test_kon_equilibrium_eigenvalues_and_explicit_euler():
             amp = np.abs(1 + dt * ev)
             assert amp.max() > 60  # explicit Euler at 2 ms: |1 + dt*lambda| ~ 69 (unstable)
             rows.append((plane, support, ev, dt * ev, amp.max()))
-    print(f"\nKON state-Jacobian eigenvalues at standing equilibria (COM {H_COM} m above the soles):")
+    print(f"\nKON state-Jacobian eigenvalues at standing equilibria "
+          f"(COM {H_COM} m above the soles):")
     for plane, support, ev, dtev, amax in rows:
         s = ", ".join(f"{e.real:.4g}{e.imag:+.4g}j" for e in ev)
         print(f"  {plane} {support:6s}: lambda = [{s}]")

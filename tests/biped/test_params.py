@@ -79,7 +79,8 @@ def test_initial_states():
     x = P.initial_state("REAL", "S", phi_ims0=0.01, dphi_ims0=-0.2)
     np.testing.assert_array_equal(x, [0.01, -0.235, 0.0, -0.2, 0.0, 0.0])
     assert x.dtype == jnp.float64 and x.shape == (6,)
-    xb = P.initial_state("REAL", "V", phi_ims0=jnp.array([0.0, 0.1]), dphi_ims0=jnp.array([1.0, 2.0]))
+    xb = P.initial_state("REAL", "V", phi_ims0=jnp.array([0.0, 0.1]),
+                         dphi_ims0=jnp.array([1.0, 2.0]))
     assert xb.shape == (2, 6)
     with pytest.raises(ValueError):
         P.initial_state("REAL", "V")

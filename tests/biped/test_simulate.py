@@ -112,7 +112,8 @@ def _check_switch_consistency(log):
     sw = log.plan["switch"]
     idx = np.nonzero(sw)[0]
     assert len(idx) >= 5
-    com, vcom, acom = log.truth["com_position"], log.truth["com_velocity"], log.info["com_acceleration"]
+    com, vcom, acom = (log.truth["com_position"], log.truth["com_velocity"],
+                       log.info["com_acceleration"])
     xV, xS = log.truth["x_V"], log.truth["x_S"]
     rT = np.stack([xS[:, 2], xV[:, 2], xV[:, 1]], -1)
     vT = np.stack([xS[:, 5], xV[:, 5], xV[:, 4]], -1)

@@ -51,8 +51,8 @@ def test_observability_rank_kalman_criterion():
     A = jnp.array([[1.0, dt], [0.0, 1.0]])  # double integrator
     assert int(observability_rank(A, jnp.array([[1.0, 0.0]]))) == 2  # position: observable
     assert int(observability_rank(A, jnp.array([[0.0, 1.0]]))) == 1  # velocity only: drift
-    O = observability_matrix(A, jnp.array([[1.0, 0.0]]))
-    np.testing.assert_allclose(O, [[1.0, 0.0], [1.0, dt]])
+    obs = observability_matrix(A, jnp.array([[1.0, 0.0]]))
+    np.testing.assert_allclose(obs, [[1.0, 0.0], [1.0, dt]])
     # poorly scaled states do not fool the rank
     S = jnp.diag(jnp.array([1e-6, 1e6]))
     assert int(observability_rank(jnp.linalg.inv(S) @ A @ S, jnp.array([[1.0, 0.0]]) @ S)) == 2

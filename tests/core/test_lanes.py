@@ -42,7 +42,8 @@ def batch(B=5, T=40, seed=0):
     u = rng.normal(size=(B, T, 1))
     steps = jax.vmap(lambda z_, m_, u_: make_steps(z_, mask=m_, u=u_, dt=0.01))(
         jnp.asarray(z), jnp.asarray(mask), jnp.asarray(u))
-    init = Gaussian(jnp.asarray(rng.normal(size=(B, 3))), jnp.broadcast_to(0.3 * jnp.eye(3), (B, 3, 3)))
+    init = Gaussian(jnp.asarray(rng.normal(size=(B, 3))),
+                    jnp.broadcast_to(0.3 * jnp.eye(3), (B, 3, 3)))
     params = (jnp.asarray(9.81 + rng.normal(size=B)), jnp.asarray(0.3 + 0.1 * rng.random(B)))
     return steps, init, params
 

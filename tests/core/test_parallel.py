@@ -265,8 +265,10 @@ def test_given_trajectory_is_the_first_linearisation_point(pendulum):
     np.testing.assert_allclose(out.update_norm[0], jnp.max(jnp.abs(trajs[0] - traj)), rtol=1e-8)
     np.testing.assert_allclose(out.smoother.smoothed.mean, sm_ref.smoothed.mean, atol=1e-9, rtol=0)
     # the same fixed point as from the prior mean
-    default = IPS(PENDULUM, PEND_PARAMS, noise, prior, steps, ITERATIONS, jnp.broadcast_to(prior.mean, traj.shape))
-    np.testing.assert_allclose(out.smoother.smoothed.mean, default.smoother.smoothed.mean, atol=1e-7)
+    default = IPS(PENDULUM, PEND_PARAMS, noise, prior, steps, ITERATIONS,
+                  jnp.broadcast_to(prior.mean, traj.shape))
+    np.testing.assert_allclose(out.smoother.smoothed.mean, default.smoother.smoothed.mean,
+                               atol=1e-7)
 
 
 # ---------------------------------------------------------------- jit / vmap / grad
@@ -337,7 +339,8 @@ def test_models_with_hooks_are_refused(pendulum, hook):
     if hook == "prepare_update":
         model = StateSpaceModel(pendulum_f, pendulum_h, prepare_update=lambda p, xp, xq, row: row)
     else:
-        model = StateSpaceModel(pendulum_f, pendulum_h, reset=lambda p, b, row: (b, jnp.asarray(False)))
+        model = StateSpaceModel(pendulum_f, pendulum_h,
+                                reset=lambda p, b, row: (b, jnp.asarray(False)))
     with pytest.raises(ValueError, match=hook):
         iterated_parallel_smoother(model, PEND_PARAMS, noise, prior, steps, 2)
     with pytest.raises(ValueError, match="not a plain state-space model"):

@@ -18,7 +18,8 @@ SCRIPT = textwrap.dedent("""
     steps = jax.vmap(lambda k: ex.simulate_linear(k, params, noise, prior, 50)[0])(keys)
     init = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + a.shape), prior)
     ref = jax.jit(batch_filter, static_argnums=0)(ex.LINEAR_MODEL, params, noise, init, steps)
-    got = jax.jit(sharded_batch_filter, static_argnums=0)(ex.LINEAR_MODEL, params, noise, init, steps)
+    got = jax.jit(sharded_batch_filter, static_argnums=0)(ex.LINEAR_MODEL, params, noise, init,
+                                                          steps)
     assert len(got.filtered.mean.sharding.device_set) == 4
     for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(got)):
         assert a.shape == b.shape, (a.shape, b.shape)

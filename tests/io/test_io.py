@@ -783,7 +783,8 @@ def test_required_topic_without_a_usable_sample_is_refused(tmp_path, how):
 
 def test_force_sensors_without_a_usable_sample_are_refused_for_kms_only(tmp_path):
     topics = basic_topics(10)
-    topics["/ft/left"] = [(t, wrench_msg(0, force=[float("nan")] * 3)) for t, _ in topics["/ft/left"]]
+    topics["/ft/left"] = [(t, wrench_msg(0, force=[float("nan")] * 3))
+                          for t, _ in topics["/ft/left"]]
     p = write_raw(tmp_path / "ftnan.mcap", topics)
     log = jio.read_log(p)  # the contact model does not need them: accepted, with a warning
     assert not log.ft_left_mask.any() and log.skipped["/ft/left"] == 20

@@ -27,7 +27,7 @@ def test_cholesky_round_trip_and_psd_for_any_theta():
     leaves, treedef = jax.tree_util.tree_flatten(cp.init())
     keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
     raw = jax.tree_util.tree_unflatten(
-        treedef, [3.0 * jax.random.normal(k, l.shape) for k, l in zip(keys, leaves)])
+        treedef, [3.0 * jax.random.normal(k, leaf.shape) for k, leaf in zip(keys, leaves)])
     M = cp.matrix(raw)
     np.testing.assert_array_equal(M, M.T)
     assert np.all(np.linalg.eigvalsh(np.asarray(M)) > 0)
