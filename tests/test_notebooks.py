@@ -2,17 +2,19 @@
 kernel of this very Python (nbclient + ipykernel), and any cell that raises fails the test.
 
 The kernel starts in notebooks/, as under Jupyter, and the notebooks write their files to
-the folder named by JAXEST_NOTEBOOK_OUT (a temporary folder here). The committed notebooks
-must carry no outputs and be exactly what notebooks/make_notebooks.py writes.
+the folder named by JAXEST_NOTEBOOK_OUT (a temporary folder here). Each notebook is paired
+with a jupytext percent-format source (``notebooks/NAME.py``, the file a review reads): the
+committed notebooks must carry no outputs and hold exactly the cells of their sources (after
+editing either, ``jupytext --sync notebooks/*.py``).
 """
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 import time
 from pathlib import Path
 
+import jupytext
 import nbformat
 from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
 from jupyter_client.manager import AsyncKernelManager
@@ -23,13 +25,6 @@ ROOT = Path(__file__).resolve().parents[1]
 FOLDER = ROOT / "notebooks"
 NAMES = ("01_quickstart.ipynb", "02_tuning.ipynb", "03_thesis_chapter4.ipynb")
 CELL_TIMEOUT = 600  # s per cell: generous, a hung kernel still ends the test
-
-
-def _generator():
-    spec = importlib.util.spec_from_file_location("make_notebooks", FOLDER / "make_notebooks.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 class _ThisPython(KernelSpecManager):
@@ -43,14 +38,16 @@ class _ThisPython(KernelSpecManager):
         )
 
 
-def test_the_committed_notebooks_are_the_generators_output_without_outputs():
-    gen = _generator()
-    assert tuple(gen.NOTEBOOKS) == NAMES
+def test_the_committed_notebooks_are_their_sources_without_outputs():
+    assert sorted(p.name for p in FOLDER.glob("*.ipynb")) == sorted(NAMES)
+    assert sorted(p.name for p in FOLDER.glob("*.py")) == sorted(
+        n.replace(".ipynb", ".py") for n in NAMES)
     for name in NAMES:
-        text = (FOLDER / name).read_text(encoding="utf-8")
-        assert text == gen.render(name), f"{name} differs from make_notebooks.py: rerun it"
-        nb = nbformat.reads(text, as_version=4)
+        nb = nbformat.read(FOLDER / name, as_version=4)
         nbformat.validate(nb)
+        source = jupytext.read(FOLDER / name.replace(".ipynb", ".py"))
+        cells = lambda book: [(c.cell_type, c.source) for c in book.cells]  # noqa: E731
+        assert cells(nb) == cells(source), f"{name} and its .py differ: jupytext --sync"
         code = [c for c in nb.cells if c.cell_type == "code"]
         assert code and all(not c.outputs and c.execution_count is None for c in code), name
 
