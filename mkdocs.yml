@@ -46,6 +46,7 @@ nav:
   - API reference:
       - jaxest.core: reference/core.md
       - jaxest.biped: reference/biped.md
+      - jaxest.sim: reference/sim.md
       - Logs and outputs: reference/logs.md
       - Pipeline and tables: reference/pipeline.md
       - tuning: reference/tuning.md

@@ -29,14 +29,14 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import evaluation, io, pipeline, synthetic
 from jaxest.biped import estimator as E
-from jaxest.biped import simulate as S
-from jaxest.biped.gait import scenario
+from jaxest.sim import simulate as S
+from jaxest.sim.gait import scenario
 
 
 class Spec(NamedTuple):
     """One held-out log: a scenario name (``jaxest simulate --scenario``), a seed, and
-    overrides of the gait (:class:`~jaxest.biped.gait.GaitParams`) and of the sensors
-    (:class:`~jaxest.biped.simulate.SensorParams`), which the estimator never saw."""
+    overrides of the gait (:class:`~jaxest.sim.gait.GaitParams`) and of the sensors
+    (:class:`~jaxest.sim.simulate.SensorParams`), which the estimator never saw."""
 
     name: str
     seed: int

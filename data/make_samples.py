@@ -4,7 +4,7 @@
     python data/make_samples.py board.mcap      # only the named logs (the others stay as they are)
 
 Each log is a LOG_FORMAT.md MCAP file with /plan, /imu, /ft/right, /ft/left and /truth,
-simulated by jaxest.biped.simulate (the 3-D single-body simulator, independent of the
+simulated by jaxest.sim.simulate (the 3-D single-body simulator, independent of the
 estimator's planar models).
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import jaxest  # noqa: F401
 from jaxest import synthetic
-from jaxest.biped import simulate
+from jaxest.sim import simulate
 
 SAMPLES = (  # (file, scenario, seed, duration [s])
     ("walk.mcap", "walk", 1, 6.0),

@@ -529,13 +529,13 @@ def tune(
 
 
 def _scenarios() -> tuple[str, ...]:
-    from jaxest.biped.gait import SCENARIOS
+    from jaxest.sim.gait import SCENARIOS
 
     return SCENARIOS
 
 
 def _known_scenario(name: str) -> bool:
-    from jaxest.biped.gait import scenario
+    from jaxest.sim.gait import scenario
 
     try:
         scenario(name)
@@ -553,7 +553,7 @@ def simulate(
 ) -> None:
     """Simulate a LOLA-like walk with the 3-D single-body simulator and write a log with truth."""
     from jaxest import synthetic
-    from jaxest.biped import simulate as sim_mod
+    from jaxest.sim import simulate as sim_mod
 
     if not _known_scenario(scenario):
         raise typer.BadParameter(f"unknown scenario {scenario!r}; choose from {', '.join(_scenarios())}",
@@ -582,7 +582,7 @@ def demo(
     """The main job on an embedded default: simulate a walk, filter it, print errors, plot."""
     from jaxest import evaluation, io, pipeline, plots, synthetic
     from jaxest.biped import estimator as E
-    from jaxest.biped import simulate as sim_mod
+    from jaxest.sim import simulate as sim_mod
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)

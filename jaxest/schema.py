@@ -2,7 +2,7 @@
 fields, the stance switches the plan carries, and LOLA's robot parameters.
 
 A leaf module (no jax, no numpy): the readers and writers (:mod:`jaxest.io`), the gait
-generator (:mod:`jaxest.biped.gait`), the estimator's robot (:mod:`jaxest.biped.params`) and
+generator (:mod:`jaxest.sim.gait`), the estimator's robot (:mod:`jaxest.biped.params`) and
 the pipeline all take these from here, so a field is added in one place.
 """
 

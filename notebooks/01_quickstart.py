@@ -67,7 +67,7 @@ import jax
 import jaxest                                   # turns on float64 for the whole process
 from jaxest import io, pipeline, plots, synthetic
 from jaxest.biped import estimator as E
-from jaxest.biped import simulate as S
+from jaxest.sim import simulate as S
 
 # %% [markdown]
 # ## 1. Simulate

@@ -353,7 +353,7 @@ plt.show()
 # compiled above, the 5000 steps in two pieces.
 
 # %%
-from jaxest.biped.gait import scenario
+from jaxest.sim.gait import scenario
 
 board = io.read_log(DATA / "board.mcap", require_truth=True)
 tb = seconds(board)

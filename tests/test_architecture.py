@@ -26,7 +26,7 @@ LAYER_OF = {
         "params", "contact", "kinematics", "dynamics", "imu", "estimator")},
     "jaxest.biped": "model", "jaxest.examples": "model",
     # sim: the gait generator and the 3-D simulator (the estimator never imports them)
-    "jaxest.biped.gait": "sim", "jaxest.biped.simulate": "sim",
+    "jaxest.sim": "sim", "jaxest.sim.gait": "sim", "jaxest.sim.simulate": "sim",
     # logs: files in and out, with no estimator in them
     "jaxest.io": "logs", "jaxest.bags": "logs", "jaxest.tuned": "logs",
     "jaxest.foxglove": "logs",
@@ -50,7 +50,8 @@ MAY_IMPORT = {
 }
 #: the one import of tuning from jaxest: the `jaxest tune` command is tuning's command line
 EXCEPTIONS = {("jaxest.cli", "tuning.cli")}
-PACKAGES = {"jaxest", "jaxest.core", "jaxest.biped", "tuning"}  # __init__: re-exports only
+# the packages' __init__ modules: re-exports only
+PACKAGES = {"jaxest", "jaxest.core", "jaxest.biped", "jaxest.sim", "tuning"}
 
 
 def _modules() -> dict[str, Path]:

@@ -112,7 +112,7 @@ def test_the_simulator_runs_from_its_stored_program(monkeypatch, tmp_path):
     import jax
     import numpy as np
 
-    from jaxest.biped import simulate as sim
+    from jaxest.sim import simulate as sim
 
     monkeypatch.setattr(cache, "_programs", None)
     want = sim.simulate_scenario("walk", 0, 0.4)

@@ -7,7 +7,8 @@ import ast
 from pathlib import Path
 
 from jaxest import io, schema
-from jaxest.biped import gait, params
+from jaxest.biped import params
+from jaxest.sim import gait
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = sorted([*(ROOT / "jaxest").rglob("*.py"), *(ROOT / "tuning").rglob("*.py")])

@@ -6,7 +6,7 @@
                            [--train-add SCENARIO:SEED] [--model-uncertainty NAME=F,..]
                            [--external-force] [--final] [--reuse] [--quick]
 
-1. Simulates a training set and a separate test set with :mod:`jaxest.biped.simulate`
+1. Simulates a training set and a separate test set with :mod:`jaxest.sim.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
    wrong mass, wrong contact); logs are cached as MCAP files under ``OUT/logs``.
 2. Fits, from the thesis's SIM presets (tables F.5/F.6), the estimator's diagonal Q per plane
@@ -89,7 +89,7 @@ def simulate_set(folder: Path, specs: Sequence[tuple[str, int]], duration: float
                  vibration: bool = True) -> list[str]:
     """Simulate each (scenario, seed) for ``duration`` [s] into ``folder`` (kept if present);
     ``vibration=False``: the IMU without its structural vibration."""
-    from jaxest.biped import simulate
+    from jaxest.sim import simulate
 
     folder.mkdir(parents=True, exist_ok=True)
     sensors = None if vibration else simulate.SensorParams(vib_gyro=0.0, vib_acc=0.0)

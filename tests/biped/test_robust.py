@@ -15,7 +15,7 @@ import pytest
 from jaxest import io, pipeline
 from jaxest.biped import dynamics as dyn
 from jaxest.biped import estimator as E
-from jaxest.biped import simulate as S
+from jaxest.sim import simulate as S
 from jaxest.core import model as core_model
 
 HERE = Path(__file__).resolve().parent

@@ -68,8 +68,8 @@ def test_which_entries_of_r_the_fit_keeps():
 
 
 def _simulated_log(path, name: str, seed: int, duration: float) -> None:
-    """Simulate a scenario with :mod:`jaxest.biped.simulate` and write it as a log with truth."""
-    from jaxest.biped import simulate as S
+    """Simulate a scenario with :mod:`jaxest.sim.simulate` and write it as a log with truth."""
+    from jaxest.sim import simulate as S
 
     sim = jax.device_get(S.simulate_scenario(name, seed=seed, duration=duration))
     t = np.asarray(sim.t_plan)
@@ -98,7 +98,7 @@ def _simulated_log(path, name: str, seed: int, duration: float) -> None:
     not __import__("os").environ.get("JAXEST_SLOW_TESTS"),
     reason="~60 s of compilation (simulator + truth objective); set JAXEST_SLOW_TESTS=1")
 def test_truth_objective_smoke_fit_on_a_simulated_walk(tmp_path):
-    S = pytest.importorskip("jaxest.biped.simulate")
+    S = pytest.importorskip("jaxest.sim.simulate")
     if not hasattr(S, "simulate_scenario"):
         pytest.skip("the simulator has no simulate_scenario yet")
     p = tmp_path / "walk.mcap"

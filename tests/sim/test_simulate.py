@@ -1,4 +1,4 @@
-"""Tests of the 3-D simulator jaxest.biped.simulate (truth, sensors, switches, batching).
+"""Tests of the 3-D simulator jaxest.sim.simulate (truth, sensors, switches, batching).
 
 Compile budget: three compilations (T = 5000 with 4 sub-steps; T = 400 with 16 sub-steps,
 plain and vmapped); every log is shared through module fixtures. The straight walk starts
@@ -17,7 +17,7 @@ import pytest
 
 from jaxest import io
 from jaxest.biped import imu as IMU
-from jaxest.biped import simulate as S
+from jaxest.sim import simulate as S
 from jaxest.biped.params import LOLA
 
 DATA = Path(__file__).resolve().parents[2] / "data"

@@ -98,7 +98,7 @@ import jax.numpy as jnp
 
 from jaxest import cache
 from jaxest.biped import contact as _contact
-from jaxest.biped.gait import (  # noqa: F401  (re-exported)
+from jaxest.sim.gait import (  # noqa: F401  (re-exported)
     PLAN_FIELDS,
     SCENARIOS,
     Disturbance,
@@ -178,7 +178,7 @@ def noise_free_sensors() -> SensorParams:
 class SimLog(NamedTuple):
     """A synthetic log (pure JAX arrays; a leading batch axis under vmap).
 
-    t_plan: (T,) [s]; plan: dict of :data:`jaxest.biped.gait.PLAN_FIELDS` ((T, .) arrays, in T;
+    t_plan: (T,) [s]; plan: dict of :data:`jaxest.sim.gait.PLAN_FIELDS` ((T, .) arrays, in T;
     switch_shift is the exact shift in I before the switch; foot tilt/height corrections from
     the simulator); t_imu: (Ni,) [s]; imu: orientation (Ni, 4) (x, y, z, w), angular_velocity
     (Ni, 3) [rad/s], linear_acceleration (Ni, 3) [m/s^2]; t_ft: (Nf,) [s]; ft_right, ft_left:
@@ -625,7 +625,7 @@ def simulate(
 
     Args:
         key: PRNG key (sensor noise, biases, vibration phases, IMU yaw offset).
-        gait: :class:`GaitParams` of the plan (:func:`jaxest.biped.gait.make_plan`).
+        gait: :class:`GaitParams` of the plan (:func:`jaxest.sim.gait.make_plan`).
         disturbance: :class:`Disturbance` (push, board, truth-parameter scales).
         sensors: :class:`SensorParams`.
         T: number of plan steps (static).

@@ -1,4 +1,4 @@
-"""Tests of the walking pattern generator jaxest.biped.gait (plan fields of LOG_FORMAT.md)."""
+"""Tests of the walking pattern generator jaxest.sim.gait (plan fields of LOG_FORMAT.md)."""
 
 import jaxest  # noqa: F401  (float64 before anything else)
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxest.biped import gait as G
+from jaxest.sim import gait as G
 
 DT = 0.002
 T = 2500  # 5 s: 1 s standing + 5 steps

@@ -50,7 +50,7 @@ autodiff in t of the closed-form gait), so they match finite differences.
 
 Named scenarios (:func:`scenario`, :data:`SCENARIOS`) return a :class:`GaitParams` and a
 :class:`Disturbance` (pushes, a board, parameter errors), the latter used by
-:mod:`jaxest.biped.simulate`.
+:mod:`jaxest.sim.simulate`.
 """
 
 from __future__ import annotations
