@@ -16,7 +16,7 @@ COM position and velocity in I (``com_x .. com_z``, ``vcom_x .. vcom_z``, eq. 3.
   peak, :func:`phase_lag`), and ``reference_lag`` of the raw gyro.
 
 Everything is plain numpy on a log's arrays; :func:`compare` is what ``jaxest evaluate``,
-the demo, ``tuning.study`` and ``benchmarks/bench_robustness.py`` report.
+the demo, ``studies.tuning_study`` and ``benchmarks/bench_robustness.py`` report.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@
 # verdict there is by eye on plots. Here the logs come from the 3-D simulator, which records the
 # true state, so each verdict becomes a number:
 #
-# 1. z_acc versus z_full: observability, trace(P), drift (sec. 4.1/4.2, `jaxest.findings`);
+# 1. z_acc versus z_full: observability, trace(P), drift (sec. 4.1/4.2, `studies.findings`);
 # 2. KMS versus KON (sec. 4.1/4.2);
 # 3. robustness to parameter errors (sec. 4.3);
 # 4. pushes (sec. 4.3);
@@ -61,13 +61,18 @@ T_START = time.perf_counter()
 print("repository:", ROOT, "| outputs go to:", OUT)
 
 # %%
+import sys
+
 import jax
 import jaxest  # noqa: F401  (float64)
-from jaxest import findings, io, pipeline, plots
+from jaxest import io, pipeline, plots
 from jaxest.biped import estimator as E
 from jaxest.core import data as core_data
 from jaxest.core import ekf
 from jaxest.core.types import Gaussian
+
+sys.path.insert(0, str(ROOT))  # studies/: the research scripts beside the packages
+from studies import findings
 
 LOGS = {name: io.read_log(DATA / f"{name}.mcap", require_truth=True)
         for name in ("walk", "step_in_place", "push_x_75")}
@@ -80,7 +85,7 @@ print({k: f"{v.t.shape[0]} steps" for k, v in LOGS.items()})
 
 # %% [markdown]
 # A small helper filters one log with the core filter, `jax.jit(jaxest.core.filter)`. This is
-# the call `jaxest.findings` makes, so for logs of the same length all of them share one
+# the call `studies.findings` makes, so for logs of the same length all of them share one
 # compiled program per configuration. A shorter log is padded with masked steps (pure
 # predictions, `core.data.stack_steps`) to that length, for the same reason, and a longer one
 # (the 10 s board log) is filtered in pieces of that length, each starting from the belief the
@@ -132,7 +137,7 @@ def seconds(log):
 # The thesis found that with the raw IMU accelerations as measurements (z_acc) trace(P) grows
 # without bound, and that the linearised system at t = 5 s is not fully observable; with the
 # integrated accelerations (z_full, Z = I) trace(P) stays bounded. The horizontal position drifts
-# in both, because it acts on nothing in the dynamics. `jaxest.findings.measure` computes these
+# in both, because it acts on nothing in the dynamics. `studies.findings.measure` computes these
 # quantities; here on the stepping-in-place log, the thesis's long-term test case.
 
 # %%

@@ -15,7 +15,11 @@ jax version, so a stale one is never used.
 
 import gc
 import os
+import sys
 from pathlib import Path
+
+# studies/ (research scripts beside the packages, not installed) is imported from the root
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(
     Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compilation-cache"))

@@ -33,10 +33,9 @@ LAYER_OF = {
     # app: from logs to estimates, the commands, evaluation and plots
     **{f"jaxest.{m}": "app" for m in (
         "pipeline", "outputs", "batch", "evaluation", "plots", "synthetic", "tables",
-        "findings", "cli")},
+        "cli")},
     # tuning: fitting through the filter (the design's own top-level package)
-    **{f"tuning.{m}": "tuning" for m in ("cli", "fit", "objectives", "output", "params",
-                                         "study")},
+    **{f"tuning.{m}": "tuning" for m in ("cli", "fit", "objectives", "output", "params")},
     "tuning": "tuning",
 }
 MAY_IMPORT = {

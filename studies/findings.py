@@ -1,6 +1,6 @@
 """The thesis's findings of sec. 4.1/4.2, measured with ground truth on a synthetic log.
 
-    python -m jaxest.findings data/walk.mcap data/step_in_place.mcap
+    python -m studies.findings data/walk.mcap data/step_in_place.mcap
 
 For z_full and z_acc (KON, implicit Euler, SIM presets) it reports:
 - the rank of the Kalman observability matrix of the linearisation at t = 5 s (thesis 4.1),

@@ -1,10 +1,11 @@
 """Tuned versus hand-tuned: fit Q on simulated logs, judge it on other logs.
 
-    python -m tuning.study [--out study] [--estimator robust|thesis] [--objectives truth,nll]
-                           [--confirm] [--fit-r truth]
-                           [--no-vibration] [--imu-mode mask] [--imu-notch auto] [--meas ACC]
-                           [--train-add SCENARIO:SEED] [--model-uncertainty NAME=F,..]
-                           [--external-force] [--final] [--reuse] [--quick]
+    python -m studies.tuning_study [--out study] [--estimator robust|thesis]
+                                   [--objectives truth,nll] [--confirm] [--fit-r truth]
+                                   [--no-vibration] [--imu-mode mask] [--imu-notch auto]
+                                   [--meas ACC] [--train-add SCENARIO:SEED]
+                                   [--model-uncertainty NAME=F,..] [--external-force]
+                                   [--final] [--reuse] [--quick]
 
 1. Simulates a training set and a separate test set with :mod:`jaxest.sim.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,

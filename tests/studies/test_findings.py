@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from jaxest import io
-from jaxest.findings import measure
+from studies.findings import measure
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 
