@@ -6,9 +6,9 @@ filter, by gradient descent with optax over many logs in parallel.
 * :mod:`tuning.objectives` — ``objective(theta, batch) -> scalar``: innovation NLL, truth RMSE
   and NEES calibration, the rotation-rate smoothness/lag composite; optional
   rematerialisation;
-* :mod:`tuning.fit` — Adam with warmup + decay and clipping, minibatches, validation, early
-  stopping, checkpoint/resume;
-* :mod:`tuning.output` — the versioned JSON parameter file read by ``jaxest.pipeline``;
+* :mod:`tuning.fit` — any optax optimizer (default: Adam with warmup + decay and clipping),
+  minibatches, validation, early stopping, checkpoint/resume;
+* :mod:`tuning.output` — what a fit writes into the tuned-parameter file (:mod:`jaxest.tuned`);
 * :mod:`tuning.cli` — :func:`tune_command`, the ``jaxest tune`` job.
 """
 
@@ -18,7 +18,6 @@ from tuning.objectives import (
     Batch,
     Problem,
     make_batch,
-    negative_log_likelihood,
     nees_objective,
     nll_objective,
     rate_objective,
@@ -33,20 +32,18 @@ from tuning.output import save_params
 from tuning.params import (
     Bounds,
     CovParam,
-    DiagonalNoise,
     Parameterization,
     Theta,
     biped_parameterization,
     covariance,
-    diagonal_from_noise,
     parameterization,
 )
 
 __all__ = [
-    "Batch", "Bounds", "CovParam", "DiagonalNoise", "FitConfig", "FitResult",
+    "Batch", "Bounds", "CovParam", "FitConfig", "FitResult",
     "Parameterization", "Problem", "Theta", "biped_parameterization", "covariance",
-    "diagonal_from_noise", "fit", "make_batch", "make_optimizer", "minibatch_indices",
-    "negative_log_likelihood", "nees_objective", "nll_objective", "parameterization",
+    "fit", "make_batch", "make_optimizer", "minibatch_indices",
+    "nees_objective", "nll_objective", "parameterization",
     "rate_objective", "read_params", "relative_rmse_objective", "rmse_objective",
     "save_params", "scan_filter", "schedule", "truth_objective", "valid_mask",
 ]

@@ -1,9 +1,11 @@
 """Gradient-descent fitting with optax through the differentiable filter.
 
 ``fit(objective, theta0, train, val, config)`` minimises ``objective(theta, batch)`` over
-minibatches of logs with Adam, a learning-rate schedule (linear warmup, then cosine or
-exponential decay) and global-norm gradient clipping. Gradients come from ``jax.grad``
-through the ``lax.scan`` filter, ``vmap``-ed over the (padded) logs of the minibatch.
+minibatches of logs with an optax optimizer: by default Adam, a learning-rate schedule
+(linear warmup, then cosine or exponential decay) and global-norm gradient clipping
+(:func:`make_optimizer`); ``fit(..., optimizer=optax.adamw(1e-2))`` takes any other.
+Gradients come from ``jax.grad`` through the ``lax.scan`` filter, ``vmap``-ed over the
+(padded) logs of the minibatch.
 
 Determinism: the minibatch of step s depends only on (seed, s): epoch e = s // n_batches
 uses the permutation ``jax.random.permutation(fold_in(key, e), B)``. A checkpoint (npz, written
@@ -258,8 +260,11 @@ def _stored_value_and_grad(objective, key: str, theta, data, idx, mask):
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _apply(opt, project, theta, opt_state, g):
+def _apply(opt, project, theta, opt_state, g, mask):
     updates, opt_state = opt.update(g, opt_state, theta)
+    # frozen entries stay whatever the optimiser does with a zero gradient (weight decay,
+    # momentum from a resumed state): zero gradient in, zero update out
+    updates = jax.tree_util.tree_map(lambda u, m: jnp.where(m, u, 0.0), updates, mask)
     return project(optax.apply_updates(theta, updates)), opt_state
 
 
@@ -279,6 +284,7 @@ def fit(
     val: Batch | None = None,
     config: FitConfig = FitConfig(),
     *,
+    optimizer: optax.GradientTransformation | None = None,
     trainable: PyTree | None = None,
     project: Callable[[PyTree], PyTree] | None = None,
     callback: Callable[[int, dict], bool | None] | None = None,
@@ -287,8 +293,12 @@ def fit(
 ) -> FitResult:
     """Minimise ``objective(theta, batch)`` from ``theta0`` (see the module docstring).
 
-    train, val: :class:`~tuning.objectives.Batch` (val optional). trainable: bool PyTree like
-    theta0 (False entries get zero gradients, e.g. ``Parameterization.trainable()``).
+    train, val: :class:`~tuning.objectives.Batch` (val optional). optimizer: any
+    ``optax.GradientTransformation`` (default :func:`make_optimizer` of ``config``: clipping,
+    then Adam on :func:`schedule`; with another one, ``config``'s learning-rate settings are
+    not used and the callback's ``lr`` is None). trainable: bool PyTree like theta0, element
+    by element (e.g. ``Parameterization.trainable()``): False entries get a zero gradient and
+    a zero update, whatever the optimiser.
     project: applied to theta after every update (e.g. ``Parameterization.project``).
     callback(step, info) with info = {"train_loss", "val_loss" (or None), "lr", "grad_norm",
     "time"}; returning True stops the run. resume: a checkpoint path to continue from
@@ -299,8 +309,8 @@ def fit(
     configuration and any values it closed over); theta's structure and the data's
     shapes are added to it.
     """
-    opt = make_optimizer(config)
-    sched = schedule(config)
+    opt = make_optimizer(config) if optimizer is None else optimizer
+    sched = schedule(config) if optimizer is None else None
     n_logs = int(train.lengths.shape[0])
     bs = n_logs if config.batch_size is None else min(int(config.batch_size), n_logs)
     mask = trainable if trainable is not None else jax.tree_util.tree_map(
@@ -311,7 +321,7 @@ def fit(
         return _value_and_grad(objective, theta, data, idx, mask)
 
     def apply(theta, opt_state, g):
-        return _apply(opt, project, theta, opt_state, g)
+        return _apply(opt, project, theta, opt_state, g, mask)
 
     def val_loss_fn(theta, data):
         return _loss(objective, theta, data)
@@ -384,7 +394,8 @@ def fit(
             if progress is not None:
                 progress.update(f"loss {loss:.5g}" + ("" if vl is None else f" val {vl:.5g}"))
             if callback is not None:
-                info = {"train_loss": loss, "val_loss": vl, "lr": float(sched(s)),
+                info = {"train_loss": loss, "val_loss": vl,
+                        "lr": None if sched is None else float(sched(s)),
                         "grad_norm": float(gnorm), "time": dt}
                 if callback(s, info):
                     stop = True

@@ -29,7 +29,7 @@ from jaxest.core import ekf
 from jaxest.core import data as core_data
 from jaxest.core.model import StateSpaceModel, observation_and_jacobians
 from jaxest.core.types import Array, Gaussian, PyTree, StepOutput, Steps
-from tuning.params import DiagonalNoise, Parameterization, Theta
+from tuning.params import Parameterization, Theta
 
 Objective = Callable[[Theta, "Batch"], Array]
 
@@ -342,25 +342,6 @@ def nll_objective(problem: Problem, *, components: Sequence[int] | None = None,
             jnp.sum(jnp.where(valid, nobs, 0)), 1)
 
     return objective
-
-
-def negative_log_likelihood(
-    noise_params: DiagonalNoise,
-    model: StateSpaceModel,
-    params: PyTree,
-    init: Gaussian,
-    steps: Steps,
-) -> Array:
-    """Innovation negative log-likelihood per observed measurement, averaged over a batch.
-
-    The original functional form (shared params, :class:`DiagonalNoise`): ``init`` and
-    ``steps`` carry a leading batch axis B (padded logs are fine: masked rows add nothing).
-    Returns ``-sum(loglik) / sum(num_observed)``.
-    """
-    res = jax.vmap(ekf.filter, in_axes=(None, None, None, 0, 0))(
-        model, params, noise_params.noise(), init, steps
-    )
-    return -jnp.sum(res.log_likelihood) / jnp.maximum(jnp.sum(res.num_observed), 1)
 
 
 # --------------------------------------------------------------------------- (2) truth

@@ -9,7 +9,7 @@ import pytest
 
 from jaxest import examples as ex
 from jaxest.core import Noise, batch_filter, ekf
-from tuning import (Bounds, FitConfig, Problem, covariance, fit, make_batch,
+from tuning import (Bounds, FitConfig, Problem, covariance, fit, make_batch, make_optimizer,
                     minibatch_indices, nees_objective, nll_objective, parameterization,
                     rate_objective, relative_rmse_objective, rmse_objective,
                     truth_objective, valid_mask)
@@ -89,6 +89,30 @@ def test_frozen_entries_stay_and_bounds_hold_during_a_fit(system, data):
     assert float(n.Q[0, 0]) <= 0.02 * (1 + 1e-12)
     assert float(n.Q[0, 0]) == pytest.approx(0.02, rel=1e-6)  # pushed to the bound
     assert float(n.R[0, 0]) > float(R_TRUE[0, 0]) / 8.0 * 2  # the free entry moved
+
+
+def test_any_optax_optimizer_fits_and_frozen_entries_stay(system, data):
+    """fit takes an optax.GradientTransformation; the default is make_optimizer(config). With
+    AdamW, whose weight decay moves every parameter even at a zero gradient, the frozen entry
+    still stays where it started."""
+    import optax
+
+    frozen = np.array([False, True])
+    param = parameterization(Noise(Q_TRUE * 8.0, R_TRUE / 8.0),
+                             r=covariance(R_TRUE / 8.0, frozen=frozen))
+    obj = nll_objective(Problem(ex.LINEAR_MODEL, param))
+    cfg = FitConfig(steps=25, learning_rate=0.1, warmup_steps=0)
+    kw = dict(trainable=param.trainable(), project=param.project)
+    default = fit(obj, param.init(), data, None, cfg, **kw)
+    explicit = fit(obj, param.init(), data, None, cfg, optimizer=make_optimizer(cfg), **kw)
+    np.testing.assert_array_equal(default.train_loss, explicit.train_loss)
+    seen = []
+    res = fit(obj, param.init(), data, None, cfg, optimizer=optax.adamw(0.1, weight_decay=0.5),
+              callback=lambda s, info: seen.append(info["lr"]), **kw)
+    assert res.train_loss[-1] < res.train_loss[0]  # it fits
+    assert float(res.final_theta.R[0][1]) == float(param.init().R[0][1])  # frozen: unchanged
+    assert float(res.final_theta.R[0][0]) != float(param.init().R[0][0])
+    assert seen == [None] * 25  # its learning rate is the optimiser's own, not config's
 
 
 def test_padding_does_not_change_any_objective(system, logs):

@@ -1,57 +1,54 @@
-"""The likelihood objective: gradient against finite differences, and the functional API."""
+"""The likelihood objective: the filter's own likelihood, its gradient against finite
+differences, and the score mask."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxest import examples as ex
-from jaxest.core import Gaussian
-from tuning import (DiagonalNoise, Problem, diagonal_from_noise, make_batch,
-                    negative_log_likelihood, nll_objective, parameterization)
+from jaxest.core import Gaussian, Noise, ekf
+from tuning import Problem, make_batch, nll_objective, parameterization
 
 
-def test_diagonal_round_trip():
-    q = DiagonalNoise(jnp.log(jnp.array([1.0, 2.0])), jnp.log(jnp.array([3.0])))
-    np.testing.assert_allclose(diagonal_from_noise(q.noise()).log_q, q.log_q)
-
-
-def test_likelihood_gradient_matches_finite_differences_and_both_apis_agree():
+def test_likelihood_is_the_filters_and_its_gradient_matches_finite_differences():
+    """nll_objective over a batch of four logs equals the filter's own log-likelihood per
+    observed component, and jax.grad of it equals central differences in every entry."""
     key = jax.random.PRNGKey(0)
     params, noise, prior = ex.random_linear_system(key, n=2, m=2, p=1)
     noise = noise._replace(Q=jnp.diag(jnp.array([0.05, 0.02])), R=jnp.diag(jnp.array([0.3, 0.1])))
-    sims = jax.jit(jax.vmap(lambda k: ex.simulate_linear(k, params, noise, prior, 200)))(
-        jax.random.split(jax.random.PRNGKey(1), 4))
-    steps = sims[0]
-    init = Gaussian(jnp.broadcast_to(prior.mean, (4, 2)), jnp.broadcast_to(prior.cov, (4, 2, 2)))
-    true = diagonal_from_noise(noise)
-    theta = DiagonalNoise(true.log_q + jnp.log(10.0), true.log_r - jnp.log(10.0))
+    logs = [ex.simulate_linear(k, params, noise, prior, 200)[0]
+            for k in jax.random.split(jax.random.PRNGKey(1), 4)]
+    start = Noise(noise.Q * 10.0, noise.R / 10.0)  # away from the truth: a non-zero gradient
+    param = parameterization(start)
+    obj = jax.jit(nll_objective(Problem(ex.LINEAR_MODEL, param)))
+    batch = make_batch(logs, params, init=prior)
+    theta = param.init()
+    runs = [ekf.filter(ex.LINEAR_MODEL, params, start, prior, s) for s in logs]
+    want = -sum(float(jnp.sum(r.log_likelihood)) for r in runs) / sum(
+        float(jnp.sum(r.num_observed)) for r in runs)
+    np.testing.assert_allclose(obj(theta, batch), want, rtol=1e-12)
 
-    def loss(th):
-        return negative_log_likelihood(th, ex.LINEAR_MODEL, params, init, steps)
+    grad = jax.grad(obj)(theta, batch)
+    leaves, tree = jax.tree_util.tree_flatten(theta)
+    g_leaves = jax.tree_util.tree_leaves(grad)
+    eps, checked = 1e-5, 0
+    for k, leaf in enumerate(leaves):
+        for i in range(leaf.size):
+            def at(sign):
+                moved = [lf.ravel().at[i].add(sign * eps).reshape(lf.shape) if j == k else lf
+                         for j, lf in enumerate(leaves)]
+                return obj(jax.tree_util.tree_unflatten(tree, moved), batch)
 
-    value_and_grad = jax.jit(jax.value_and_grad(loss))
-    _, g = value_and_grad(theta)
-    eps = 1e-5
-    for i in range(2):
-        d = DiagonalNoise(jnp.zeros(2).at[i].set(eps), jnp.zeros(2))
-        fd = (value_and_grad(jax.tree_util.tree_map(jnp.add, theta, d))[0]
-              - value_and_grad(jax.tree_util.tree_map(jnp.subtract, theta, d))[0]) / (2 * eps)
-        np.testing.assert_allclose(g.log_q[i], fd, rtol=1e-5)
-    # the same number from the Theta / Batch API
-    param = parameterization(theta.noise())
-    batch = make_batch([jax.tree_util.tree_map(lambda a: a[i], steps) for i in range(4)],
-                       params, init=prior)
-    obj = nll_objective(Problem(ex.LINEAR_MODEL, param))
-    np.testing.assert_allclose(jax.jit(obj)(param.init(), batch), value_and_grad(theta)[0],
-                               rtol=1e-12)
+            fd = (at(1.0) - at(-1.0)) / (2 * eps)
+            np.testing.assert_allclose(g_leaves[k].ravel()[i], fd, rtol=1e-5, atol=1e-9)
+            checked += 1
+    assert checked == 4 and max(abs(float(g.max())) for g in g_leaves) > 1e-3
 
 
 def test_score_mask_scores_only_its_steps_while_the_filter_uses_every_step():
     """A held sensor: each sample is re-used at the next two steps. With the score mask of the
     new-sample steps, the likelihood is the sum of those steps' log-densities from the same
     filter run over the number of their components; an all-True mask changes nothing."""
-    from jaxest.core import ekf
-
     params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(3), n=2, m=2, p=1)
     noise = noise._replace(Q=jnp.diag(jnp.diag(noise.Q)), R=jnp.diag(jnp.diag(noise.R)))
     steps = [ex.simulate_linear(k, params, noise, prior, 90)[0]
