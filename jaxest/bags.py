@@ -51,9 +51,9 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -280,7 +280,7 @@ def _is_cdr(conn: Any) -> bool:
 
 
 def _decode(reader: Any, bag: str, topic: str, msgtype: str, cdr_ok: bool, datas: list,
-            times: list, start: int) -> cdr.Decoded | list[str]:
+            times: list, start: int) -> cdr.Decoded | list[bytes]:
     if msgtype == PLAN_TYPE:
         out = []
         for i, d in enumerate(datas):
@@ -312,7 +312,7 @@ def _cdr_string(d: bytes | memoryview) -> bytes:
     return bytes(d[8:8 + n - 1])
 
 
-def _concat(parts: list) -> cdr.Decoded | list[str]:
+def _concat(parts: list) -> cdr.Decoded | list[bytes]:
     if isinstance(parts[0], list):
         return [t for p in parts for t in p]
     stamped = parts[0].stamp_ns is not None
@@ -410,6 +410,7 @@ def _sample_times(bag: str, topic: str, raw: _Raw, time: str) -> tuple[np.ndarra
 
 def _check_frames(bag: str, topic: str, raw: _Raw, frame: str | None, receive: np.ndarray
                   ) -> None:
+    assert raw.decoded is not None  # a sensor topic
     frames = raw.decoded.frame_id
     if frame is None or frames is None:
         return
@@ -423,6 +424,7 @@ def _check_frames(bag: str, topic: str, raw: _Raw, frame: str | None, receive: n
 
 def _imu_arrays(bag: str, m: ImuMap, raw: _Raw) -> dict[str, np.ndarray]:
     dec = raw.decoded
+    assert dec is not None  # a sensor topic
     _check_frames(bag, m.topic, raw, m.frame, raw.receive_ns)
     none = np.flatnonzero(dec.fields["orientation_covariance"][:, 0] == -1.0)
     if none.size:
@@ -441,6 +443,7 @@ def _imu_arrays(bag: str, m: ImuMap, raw: _Raw) -> dict[str, np.ndarray]:
 
 def _wrench_arrays(bag: str, m: WrenchMap, raw: _Raw) -> dict[str, np.ndarray]:
     dec = raw.decoded
+    assert dec is not None  # a sensor topic
     _check_frames(bag, m.topic, raw, m.frame, raw.receive_ns)
     t, order = _sample_times(bag, m.topic, raw, m.time)
     R = m.sign * rotations.matrix(m.rotation)
@@ -460,6 +463,7 @@ def _plan_from_texts(bag: str, topic: str, raw: _Raw) -> dict[str, np.ndarray]:
                                 "step per message needs strictly increasing times)", topic, i,
                                 int(t[i]))
     blocks = []
+    assert raw.texts is not None  # the plan topic
     for s in range(0, len(raw.texts), _BATCH):
         try:
             blocks.append(io._json_block(bag, io._SPECS["/plan"], t[s:s + _BATCH],
@@ -563,7 +567,8 @@ def convert(bag: str | os.PathLike, out: str | os.PathLike, bag_map: BagMap | st
         raise MapError(f"{bag_map.path}: one bag topic is mapped twice")
     raw = _read_topics(bag, wanted, progress)
     plan = (_plan_from_texts(bag, bag_map.plan_topic, raw.pop(bag_map.plan_topic))
-            if bag_map.plan_topic is not None else _plan_from_file(bag_map.plan_file))
+            if bag_map.plan_topic is not None
+            else _plan_from_file(cast(str, bag_map.plan_file)))  # read_map: topic or file
     sensors = {"/imu": _imu_arrays(bag, bag_map.imu, raw[bag_map.imu.topic])}
     for side, w in bag_map.ft.items():
         sensors[f"/ft/{side}"] = _wrench_arrays(bag, w, raw[w.topic])
@@ -642,7 +647,8 @@ def write_bag(log_path: str | os.PathLike, bag_path: str | os.PathLike, *,
         raise ValueError(f"storage must be 'mcap', 'sqlite3' or 'ros1', got {storage!r}")
     store = get_typestore(Stores.ROS2_HUMBLE)
     msgs = _log_messages(os.fspath(log_path))
-    streams = []  # (receive times, payloads, topic, type)
+    # (receive times, payloads, topic, type)
+    streams: list[tuple[np.ndarray, Sequence[bytes | memoryview], str, str]] = []
     t, objs = msgs["/plan"]
     streams.append((t, [store.serialize_cdr(store.types[PLAN_TYPE](o.decode()), PLAN_TYPE)
                         for o in objs], BAG_TOPICS["/plan"], PLAN_TYPE))
@@ -667,13 +673,16 @@ def write_bag(log_path: str | os.PathLike, bag_path: str | os.PathLike, *,
     times = np.concatenate([s[0] for s in streams])
     which = np.concatenate([np.full(len(s[0]), j) for j, s in enumerate(streams)])
     order = np.lexsort((which, times))
+    writer: Writer1 | Writer
+    payload: Callable[[bytes | memoryview, str], memoryview] | None
     if storage == "ros1":
         from rosbags.rosbag1 import Writer as Writer1
 
         writer = Writer1(Path(bag_path))
         store1 = get_typestore(Stores.ROS1_NOETIC)
 
-        def payload(data: bytes, msgtype: str) -> bytes:  # ROS 1: a Header with its seq
+        # ROS 1: a Header with its seq
+        def payload(data: bytes | memoryview, msgtype: str) -> memoryview:
             return store1.serialize_ros1(_as_ros1(store1, store.deserialize_cdr(data, msgtype)),
                                          msgtype)
     else:

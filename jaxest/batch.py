@@ -323,7 +323,7 @@ def run_batch(
         todo.append((log, target, fp))
     pad_to = settings.batch_size if len(todo) > settings.batch_size else None
 
-    built = []  # whether a batch has run: the first one builds the program
+    built: list[bool] = []  # whether a batch has run: the first one builds the program
 
     def flush(source: str) -> None:
         group = pending.pop(source, [])
@@ -434,6 +434,7 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
                            "", 0), log)
             continue
         text = pipeline.health_text(est, lg)
+        assert est.health_summary is not None  # estimate_steps sets it
         diverged = int(est.health_summary.flags) != 0
         more = [f"  preset {source}, Newton max {int(est.iterations.max())} it, converged "
                 f"{100 * float(np.mean(est.converged)):.1f} %, resets {int(est.reset.sum())}, "

@@ -35,7 +35,7 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, cast
 
 MAX_BYTES = 4 * 2**30
 """Size limit of the cache folder [bytes]; the least recently used entries are evicted."""
@@ -101,7 +101,7 @@ MAX_PROGRAMS = 64
 """Stored programs kept (the most recently written); older ones are deleted."""
 
 _programs: Path | None = None
-_loaded: dict[str, Callable] = {}
+_loaded: dict[str, Program] = {}
 
 
 def programs_dir() -> Path | None:
@@ -123,8 +123,9 @@ def _environment() -> str:
     for f in sorted(root.rglob("*.py")):
         digest.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
     device = jax.devices()[0]
+    x64 = cast(Any, jax.config).jax_enable_x64  # a config option: not in jax's stubs
     return "|".join([digest.hexdigest(), jax.__version__, jax.lib.__version__,
-                     str(jax.config.jax_enable_x64), device.platform, device.device_kind])
+                     str(x64), device.platform, device.device_kind])
 
 
 def _write_whole(path: Path, data: bytes) -> None:
@@ -159,7 +160,7 @@ class Program(NamedTuple):
     calls use that compilation."""
 
     call: Callable[..., tuple]
-    lower: Callable[..., object]
+    lower: Callable[..., Any]
 
     def __call__(self, *args):
         return self.call(*args)

@@ -127,6 +127,7 @@ def decode_slow(msgtype: str, datas: Sequence[bytes | memoryview], deserialize) 
         try:
             m = deserialize(d)
             if stamped:
+                assert stamp is not None and frames is not None
                 stamp[i] = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
                 frames.append(str(m.header.frame_id))
             src = m.wrench if msgtype.endswith("WrenchStamped") else m

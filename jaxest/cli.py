@@ -297,7 +297,8 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
             imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
             external_force=external_force, reset=reset)
     except pipeline.SettingError as exc:
-        hint = {"params": "--params", "imu_notch": "--imu-notch", "estimator": "--estimator"}
+        hint: dict[str | None, str] = {"params": "--params", "imu_notch": "--imu-notch",
+                                       "estimator": "--estimator"}
         message = f"{params_path}: its config: {exc}" if exc.option == "params" else str(exc)
         raise typer.BadParameter(message, param_hint=hint.get(exc.option))
     for name, was, now in pipeline.fitted_differences(config, tuned):
@@ -457,8 +458,9 @@ def evaluate(
             est = pipeline.estimate_steps(
                 [steps], [pipeline.params_from_log(lg, source, config, tuned)],
                 pipeline.noise_for(source, config, tuned), config)[0]
-            results[Path(lg.path).name] = evaluation.compare(lg, est.mean, est.com_position,
-                                                             est.com_velocity)
+            table = evaluation.compare(lg, est.mean, est.com_position, est.com_velocity)
+            assert table is not None  # the logs are read with require_truth=True
+            results[Path(lg.path).name] = table
             bar.update(task, advance=1, description="evaluating")
     typer.echo(evaluation.markdown(results))
     if json_out is not None:
@@ -601,6 +603,7 @@ def demo(
                                   pipeline.noise_for("SIM", config), config, smooth=False)[0]
     pipeline.write_outputs(est_path, log, est, config=config)
     errs = pipeline.truth_errors(est, steps, log)
+    assert errs is not None  # a simulated log has /truth
     typer.echo(f"filtered with the {estimator.value} estimator -> {est_path}")
     typer.echo(evaluation.markdown({"walk": errs.table}))
     lags = plots.plot_estimate(est_path, fig_path, log_path)

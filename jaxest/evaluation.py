@@ -132,13 +132,14 @@ def compare(log: io.Log, mean: np.ndarray, com: np.ndarray, vcom: np.ndarray,
     est = np.concatenate([np.asarray(mean)[:, :12], np.asarray(com), np.asarray(vcom)], axis=1)
     base = np.concatenate([ref.x, ref.com, ref.vcom], axis=1)
     dt = float(np.median(np.asarray(log.dt))) if len(log.dt) else 0.002
-    out = {}
+    out: dict[str, dict[str, float | str]] = {}
     for j, name in enumerate(STATES):
         e = (est[:, j] - truth[:, j])[ok]
         r = (base[:, j] - truth[:, j])[ok]
-        row = {"rmse": _rms(e), "peak": float(np.max(np.abs(e))) if e.size else float("nan"),
-               "reference_rmse": _rms(r), "reference": REFERENCES[name],
-               "truth_rms": _rms(truth[ok, j]), "unit": UNITS[name]}
+        row: dict[str, float | str] = {
+            "rmse": _rms(e), "peak": float(np.max(np.abs(e))) if e.size else float("nan"),
+            "reference_rmse": _rms(r), "reference": REFERENCES[name],
+            "truth_rms": _rms(truth[ok, j]), "unit": UNITS[name]}
         if name.startswith("dphi"):
             row["lag"] = phase_lag(est[ok, j], truth[ok, j], dt)
             row["reference_lag"] = phase_lag(base[ok, j], truth[ok, j], dt)

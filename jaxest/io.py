@@ -49,7 +49,8 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from array import array
 from itertools import chain
 from operator import itemgetter
-from typing import Any, NamedTuple
+from types import ModuleType
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -65,6 +66,7 @@ from jaxest.schema import (  # noqa: F401  (the contract's tables, also io's nam
     Fields,
 )
 
+_orjson: ModuleType | None
 try:  # optional fast JSON; the standard library is the fallback (and reads NaN/Infinity tokens)
     import orjson as _orjson
 except ImportError:  # pragma: no cover - exercised only without orjson
@@ -319,7 +321,7 @@ _MSG = struct.Struct("<HIQQ")  # channel id, sequence, log_time, publish_time
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
 
 
-def _parse_with_mcap(kind: type, payload: bytes) -> Any:
+def _parse_with_mcap(kind: Any, payload: bytes) -> Any:
     """Parse one Schema/Channel/Metadata record body with the ``mcap`` package's reader."""
     from mcap.data_stream import ReadDataStream
 
@@ -607,6 +609,7 @@ def _make_decoder(
             raise LogFormatError(
                 path, f"ROS 2 schema {schema.name!r} cannot be parsed ({exc})", **where
             ) from exc
+        assert decode is not None  # decoder_for gives None only for another encoding or schema
         return lambda t, datas, start, _suspect: _cdr_block(
             path, spec, schema.name, decode, t, datas, start
         )
@@ -657,7 +660,9 @@ def _json_block(
         if block is None:  # something odd: check message by message, raising the first error
             block = _columns_checked(path, spec, t[:n], objs, start)
     if bad is not None:
+        assert reason is not None  # _loads_all gives a reason with every bad index
         raise LogFormatError(path, reason, spec.topic, start + bad, int(t[bad]))
+    assert block is not None  # at least one message: decoded (n > 0) or bad (raised above)
     return block
 
 
@@ -752,7 +757,7 @@ def _check_value(v: Any, k: int, finite_required: bool) -> tuple[Any, bool, str 
     if k == 0:
         if not _is_number(v):
             return None, False, f"expected a number, got {_json_type(v)} {_short(v)}"
-        x = _to_float(v)
+        x: float | list[float] | None = _to_float(v)
         if x is None:
             return None, False, f"number {_short(v)} out of float64 range"
     else:
@@ -828,6 +833,7 @@ def _columns_checked(path: str, spec: _Spec, t: np.ndarray, objs: list, start: i
                 x, _fin, err = _check_value(s[sub], k, True)
                 if err is not None:
                     raise fail(i, f"stance_switch.{sub}", err)
+            assert switch is not None and shift is not None and yaw is not None  # plan
             switch[i], shift[i], yaw[i] = True, s["shift"], s["yaw"]
     return _Block(t, cols, valid, switch, shift, yaw)
 
@@ -896,9 +902,9 @@ def _cat_blocks(parts: list[_Block]) -> _Block:
 
     cols = {k: np.concatenate([p.cols.pop(k) for p in parts]) for k in list(parts[0].cols)}
     return _Block(
-        cat([p.t_ns for p in parts]),
+        cast(np.ndarray, cat([p.t_ns for p in parts])),  # t_ns and valid are never None
         cols,
-        cat([p.valid for p in parts]),
+        cast(np.ndarray, cat([p.valid for p in parts])),
         cat([p.switch for p in parts]),
         cat([p.shift for p in parts]),
         cat([p.yaw for p in parts]),
@@ -1101,14 +1107,14 @@ def read_log(
 
     plan = _topic_blocks(scan, "/plan")
     if sum(1 for ch in scan.channels.values() if ch.topic == "/plan") > 1:
-        bad = _first_time_violation(plan.t_ns, None)
-        if bad is not None:
+        dup = _first_time_violation(plan.t_ns, None)
+        if dup is not None:
             raise LogFormatError(
                 path,
                 "log_time duplicated across /plan channels",
                 "/plan",
-                bad,
-                int(plan.t_ns[bad]),
+                dup,
+                int(plan.t_ns[dup]),
                 "log_time",
             )
     t_ns = plan.t_ns

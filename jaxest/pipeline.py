@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence, cast
 
 import jax
 import jax.numpy as jnp
@@ -307,6 +307,7 @@ def estimate_steps(
             outs.append(jax.device_get(_batch_lean(res, seg, params.gamma)))
             fulls.append(jax.device_get(res))
         else:
+            assert run is not None  # built above when not smoothing
             *lean, last_mean, last_cov = run(params, noise, belief, seg)
             belief = Gaussian(last_mean, last_cov)
             outs.append(jax.device_get(tuple(lean)))
@@ -316,7 +317,7 @@ def estimate_steps(
 
     sm_mean = sm_diag = None
     if smooth:
-        parts = [None] * n_chunks
+        parts: list[Any] = [None] * n_chunks  # (mean, P_diag) per chunk, filled below
         nxt = None
         for c in reversed(range(n_chunks)):
             res = fulls[c]
@@ -337,8 +338,9 @@ def estimate_steps(
     results = []
     for b in range(B):
         T = lengths[b]
-        results.append(LogEstimate(
-            *(col[b, :T] for col in cols),
+        # mypy: *args of unknown length might also fill the fields given by keyword below
+        results.append(LogEstimate(  # type: ignore[misc]
+            *(col[b, :T] for col in cols),  # type: ignore[arg-type]
             smoothed_mean=None if sm_mean is None else sm_mean[b, :T],
             smoothed_P_diag=None if sm_diag is None else sm_diag[b, :T],
             health=flags[b, :T],
@@ -441,7 +443,7 @@ def estimator_config(
     """
     import dataclasses
 
-    from jaxest.core.theta import with_settings
+    from jaxest.core.theta import Solver, with_settings
 
     try:
         base = base_config(estimator, tuned)
@@ -453,7 +455,7 @@ def estimator_config(
     if meas is not None:
         kw["meas"] = meas.upper()
     if theta is not None or solver is not None:
-        kw["theta"] = with_settings(base.theta, theta, solver)
+        kw["theta"] = with_settings(base.theta, theta, cast("Solver | None", solver))
     if imu_mode is not None:
         kw["imu_mode"] = imu_mode
     if imu_notch is not None:
@@ -529,7 +531,7 @@ def filter_log(
     import dataclasses
 
     if (compilation_cache and cache.programs_dir() is None
-            and not jax.config.jax_compilation_cache_dir):
+            and not cast(Any, jax.config).jax_compilation_cache_dir):  # not in jax's stubs
         cache.enable_compilation_cache()
 
     tuned = load_params(params) if isinstance(params, (str, Path)) else (

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ def _to_steps(t_plan_ns: np.ndarray, t_ns: np.ndarray,
 def log_dict(sim) -> dict:
     """A :func:`jaxest.io.write_log` input from a (non-batched) ``SimLog``."""
     t_plan = EPOCH_NS + np.round(np.asarray(sim.t_plan) * 1e9).astype(np.int64)
-    log = {k: np.asarray(v) for k, v in sim.plan.items()}
+    log: dict[str, Any] = {k: np.asarray(v) for k, v in sim.plan.items()}
     log["t_ns"] = t_plan
     t_imu = EPOCH_NS + np.round(np.asarray(sim.t_imu) * 1e9).astype(np.int64)
     imu, imu_mask, imu_t = _to_steps(t_plan, t_imu, sim.imu)

@@ -52,6 +52,7 @@ def measure(log: io.Log, meas: str) -> Findings:
     half = len(t) // 2
     slope = (tr[-1] - tr[half]) / (t[-1] - t[half])
     m = np.asarray(res.filtered.mean)
+    assert log.truth is not None  # a log with /truth (read with require_truth=True)
     tv, ts = log.truth.x_V, log.truth.x_S
     n1 = max(1, int(np.searchsorted(t, 1.0)))
 

@@ -40,7 +40,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Sequence, cast
 
 import numpy as np
 
@@ -113,7 +113,9 @@ def filter_errors(logs: Sequence[io.Log], config: E.EstimatorConfig,
     params = [pipeline.params_from_log(lg, "SIM", config, tuned) for lg in logs]
     ests = pipeline.estimate_steps(steps, params, pipeline.noise_for("SIM", config, tuned),
                                    config)
-    return {lg.path: pipeline.truth_errors(e, s, lg) for e, s, lg in zip(ests, steps, logs)}
+    # the logs have /truth (score_set reads them with require_truth=True): never None
+    return {lg.path: cast(pipeline.Errors, pipeline.truth_errors(e, s, lg))
+            for e, s, lg in zip(ests, steps, logs)}
 
 
 def pooled(errors: dict[str, dict[str, float]]) -> dict[str, float]:

@@ -332,8 +332,8 @@ def fit(
                                         jnp.asarray(minibatch_indices(key, 0, n_logs, bs)), mask)
         value_and_grad = stored or value_and_grad
     theta, opt_state, best_theta = theta0, opt.init(theta0), theta0
-    meta = {"step": 0, "train_loss": [], "val_step": [], "val_loss": [], "step_time": [],
-            "best_loss": None, "best_step": 0, "bad_evals": 0}
+    meta: dict[str, Any] = {"step": 0, "train_loss": [], "val_step": [], "val_loss": [],
+                            "step_time": [], "best_loss": None, "best_step": 0, "bad_evals": 0}
     if resume is not None:
         ck = load_checkpoint(resume, theta0, opt_state)
         theta, opt_state, best_theta = ck["theta"], ck["opt_state"], ck["best_theta"]

@@ -209,7 +209,7 @@ def covariance(
 
     def effective(raw: tuple) -> tuple:
         """Raw parameters with frozen entries replaced by their initial (constant) values."""
-        out = []
+        out: list[Array | tuple[Array, Array]] = []
         for k, g in enumerate(gids):
             if kind == "diag":
                 out.append(jnp.where(frz[g], raw0[k], raw[k]))
@@ -234,7 +234,7 @@ def covariance(
         return jax.scipy.linalg.block_diag(*[mats[groups[b]] for b in range(len(blocks))])
 
     def trainable() -> tuple:
-        out = []
+        out: list[Array | tuple[Array, Array]] = []
         for g in gids:
             t = ~np.asarray(frz[g])
             if kind == "diag":
@@ -255,7 +255,8 @@ def covariance(
 
     def describe(raw: tuple) -> dict:
         M = np.asarray(matrix(raw))
-        out = {"diag": [float(v) for v in np.diagonal(M)]}
+        out: dict[str, list[float] | list[list[float]]] = {
+            "diag": [float(v) for v in np.diagonal(M)]}
         if kind == "cholesky":
             out["full"] = [[float(v) for v in row] for row in M]
         return out
@@ -360,7 +361,9 @@ def parameterization(
             out = set_path(out, paths[k], get_path(out, paths[k]) * f)
         if p0 is not None and p0_path is not None:
             old = get_path(out, p0_path)
-            out = set_path(out, p0_path, jnp.broadcast_to(P0(theta), jnp.shape(old)))
+            P0_theta = P0(theta)
+            assert P0_theta is not None  # p0 is not None
+            out = set_path(out, p0_path, jnp.broadcast_to(P0_theta, jnp.shape(old)))
         return out
 
     def apply(theta: Theta, base: PyTree) -> tuple[Noise, PyTree]:

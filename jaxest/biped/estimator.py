@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -111,9 +111,9 @@ class EstimatorConfig:
         """The thesis's estimator (sec. 3.2/3.3): KON, z_full, the IMU sample held at every
         step, table F.2's contact law per planar point, no notch, none of jaxest's
         extensions; with ``overrides`` (e.g. ``meas="ACC"``)."""
-        base = dict(meas="FULL", external_force=False, imu_notch=None, switch_height=False,
-                    terrain=False, sole_centre=False, pads_per_point=1.0,
-                    settled_prior=False)
+        base: dict[str, Any] = dict(meas="FULL", external_force=False, imu_notch=None,
+                                    switch_height=False, terrain=False, sole_centre=False,
+                                    pads_per_point=1.0, settled_prior=False)
         base.update(overrides)
         return cls(**base)
 
@@ -169,6 +169,7 @@ def config_to_dict(config: EstimatorConfig) -> dict:
         if hasattr(v, "_asdict"):  # ThetaConfig
             v = dict(v._asdict())
         elif dataclasses.is_dataclass(v):  # NotchConfig
+            assert not isinstance(v, type)  # a field's value: an instance
             v = {k: list(x) if isinstance(x, tuple) else x
                  for k, x in dataclasses.asdict(v).items()}
         out[f.name] = v
@@ -200,8 +201,9 @@ def config_from_dict(d: dict) -> EstimatorConfig:
                 v = base.theta._replace(theta=float(v), solver=d.get("solver", base.theta.solver))
         elif f.name == "imu_notch":
             if isinstance(v, dict):
-                v = NotchConfig(**{k: tuple(x) if isinstance(x, list) else x
-                                   for k, x in v.items()})
+                notch: dict[str, Any] = {k: tuple(x) if isinstance(x, list) else x
+                                         for k, x in v.items()}
+                v = NotchConfig(**notch)
             elif isinstance(v, str):
                 v = parse_notch(v)
         kw[f.name] = v
@@ -308,7 +310,7 @@ def stance_switch(
     if force_index == "auto":
         force_index = N_BASE if x.shape[0] > N_BASE else None
     if force_index is not None:  # external force (F_y, F_x) in I
-        i = force_index
+        i = cast(int, force_index)  # "auto" is resolved above
         F = R @ jnp.stack([x[i + 1], x[i]])
         x = x.at[i + 1].set(F[0]).at[i].set(F[1])
     return x
@@ -337,6 +339,7 @@ def _with_states(config: "EstimatorConfig", u: BipedInput, x: Array,
         uV = uV._replace(ground=uV.ground + g)
         uS = uS._replace(ground=uS.ground + g)
     if config.sole_centre:
+        assert params is not None  # the estimator passes its parameters
         uV, uS = _sole_centre_heights(params.robot, x, uV, uS)
     return uV, uS
 
@@ -616,6 +619,7 @@ def make_model(config: EstimatorConfig = EstimatorConfig()) -> StateSpaceModel:
 def _ground_gain_factory(config: EstimatorConfig):
     """The terrain states' random walk is active while their foot swings (``u.swing``)."""
     i = config.ground_index
+    assert i is not None  # built with config.terrain only
 
     def gain(p: EstimatorParams, u: BipedInput, t: Array, dt: Array) -> Array:
         return jnp.ones(config.n, u.swing.dtype).at[i:i + 2].set(u.swing)
@@ -652,11 +656,11 @@ def noise_preset(source: str, config: EstimatorConfig, *, force_std: float | Non
 def _block_diag(*blocks) -> np.ndarray:
     """The block-diagonal matrix of square host matrices (numpy: these are constants, and
     eager jax would run a small compiled program for each)."""
-    blocks = [np.asarray(b, np.float64) for b in blocks]
-    n = sum(b.shape[0] for b in blocks)
+    mats = [np.asarray(b, np.float64) for b in blocks]
+    n = sum(b.shape[0] for b in mats)
     out = np.zeros((n, n))
     i = 0
-    for b in blocks:
+    for b in mats:
         out[i:i + b.shape[0], i:i + b.shape[0]] = b
         i += b.shape[0]
     return out
@@ -817,14 +821,14 @@ def _steps_arrays(config: EstimatorConfig, g: float, plan: dict, cur: imu_mod.Im
     ``right`` / ``left`` the held wrenches (or None), ``rows`` (T,) bool the steps that
     carry a measurement."""
     yaw = jnp.asarray(plan["torso_yaw"])
-    cur = imu_mod.imu_in_inertial_frame(cur, yaw, g=g, approximation=config.imu_approximation)
+    new = imu_mod.imu_in_inertial_frame(cur, yaw, g=g, approximation=config.imu_approximation)
     old = imu_mod.imu_in_inertial_frame(prev, yaw, g=g, approximation=config.imu_approximation)
     phi_V, dphi_V, phi_S, dphi_S = imu_mod.plane_inclinations(
-        cur, jnp.asarray(plan["torso_tilt"]), jnp.asarray(plan["torso_tilt_rate"]))
+        new, jnp.asarray(plan["torso_tilt"]), jnp.asarray(plan["torso_tilt_rate"]))
     imu_step = ImuStep(
         phi=jnp.stack([phi_V, phi_S], -1),
         dphi=jnp.stack([dphi_V, dphi_S], -1),
-        acc=cur.acceleration,
+        acc=new.acceleration,
         acc_prev=old.acceleration,
     )
     uV = dyn.plane_input(plan, "V", right, left)

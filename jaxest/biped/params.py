@@ -59,7 +59,7 @@ Array = Any
 
 Source = Literal["SIM", "REAL"]
 Model = Literal["KMS", "KON"]
-Meas = Literal["ACC", "FULL"]
+Meas = Literal["ACC", "FULL", "IMU"]
 Plane = Literal["V", "S"]
 
 _f = np.float64
@@ -306,7 +306,7 @@ def _check(name: str, value: str, allowed: tuple[str, ...]) -> str:
     return v
 
 
-def preset(source: Source, model: Model, meas: Meas, plane: Plane) -> NoisePreset:
+def preset(source: Source | str, model: Model, meas: Meas, plane: Plane) -> NoisePreset:
     """Q, R and P0 of tables F.5, F.6, F.7 for one variant (abbreviations of table F.4).
 
     Args:

@@ -15,6 +15,7 @@ Conventions: every array carries a trailing lane axis ``L`` (1 for one problem):
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import jax.numpy as jnp
 
@@ -57,13 +58,13 @@ def cholesky(S: Array) -> list[list[Array | None]]:
     L: list[list[Array | None]] = [[None] * m for _ in range(m)]
     for j in range(m):
         d = S[j, j]
-        for k in range(j):
-            d = d - L[j][k] * L[j][k]
+        for k in range(j):  # entries on and below the diagonal are set (not None)
+            d = d - cast(Array, L[j][k]) * cast(Array, L[j][k])
         L[j][j] = jnp.sqrt(d)
         for i in range(j + 1, m):
             s = S[i, j]
             for k in range(j):
-                s = s - L[i][k] * L[j][k]
+                s = s - cast(Array, L[i][k]) * cast(Array, L[j][k])
             L[i][j] = s / L[j][j]
     return L
 
@@ -88,7 +89,7 @@ def backward(L, y: list[Array]) -> list[Array]:
         for k in range(i + 1, m):
             s = s - L[k][i] * x[k]
         x[i] = s / L[i][i]
-    return x  # type: ignore[return-value]
+    return x
 
 
 def cho_solve_rows(L, B: Array) -> Array:
@@ -130,6 +131,6 @@ def joseph_update(x: Array, P: Array, e: Array, Z: Array, R: Array, num_observed
     P_post = sym(mm(mm(IKZ, P), tr(IKZ)) + mm(mm(K, R), Kt))
     alpha = forward(L, [e[i] for i in range(m)])
     quad = sum(a * a for a in alpha)
-    logdet = 2.0 * sum(jnp.log(jnp.abs(L[i][i])) for i in range(m))
+    logdet = 2.0 * sum(jnp.log(jnp.abs(cast(Array, L[i][i]))) for i in range(m))
     ll = -0.5 * (quad + logdet + num_observed * LOG_2PI)
     return x_post, P_post, S, ll
