@@ -12,7 +12,7 @@ For z_full and z_acc (KON, implicit Euler, SIM presets) it reports:
 
 from __future__ import annotations
 
-import sys
+import argparse
 from typing import NamedTuple
 
 import jax
@@ -89,4 +89,7 @@ def _pair(p: tuple) -> str:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["data/walk.mcap", "data/step_in_place.mcap"])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("logs", nargs="*", default=["data/walk.mcap", "data/step_in_place.mcap"],
+                    help="logs with /truth (default: the sample walk and step in place)")
+    main(ap.parse_args().logs)
