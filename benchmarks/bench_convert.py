@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxest import bags, cdr, io
+from jaxest import bags, io
+from jaxest.logs import cdr
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""Writing a long estimate: ``jaxest.mcap_writer`` against the ``mcap`` package's Writer.
+"""Writing a long estimate: ``jaxest.logs.mcap_writer`` against the ``mcap`` package's Writer.
 
 Writes the outputs of ``jaxest filter`` for a ``--minutes`` log (``data/walk.mcap`` repeated,
 as ``bench_convert.py`` makes it; the estimate is random numbers of the default estimator's
@@ -23,10 +23,11 @@ from bench_convert import long_log  # noqa: E402
 
 from jaxest import io, pipeline  # noqa: E402
 from jaxest.biped import estimator as E  # noqa: E402
+from jaxest.logs import write  # noqa: E402
 
 
 def mcap_package_writer(path, streams, metadata, compression, chunk_size):
-    """``io._write_mcap`` as it was with the mcap package's Writer (the peer)."""
+    """``jaxest.logs.write._write_mcap`` as it was with the mcap package's Writer (the peer)."""
     from mcap.writer import CompressionType, Writer
 
     times = np.concatenate([s.t_ns for s in streams])
@@ -63,18 +64,18 @@ def main() -> None:
             iterations=np.ones(T), converged=np.ones(T, bool), reset=np.zeros(T, bool),
             smoothed_mean=None, smoothed_P_diag=None, health=np.zeros(T, np.int32),
             nis_ratio=np.zeros(T))
-        ours = io._write_mcap
+        ours = write._write_mcap
         out = Path(tmp) / "estimate.mcap"
         try:
-            for label, fn in (("jaxest.mcap_writer", ours),
+            for label, fn in (("jaxest.logs.mcap_writer", ours),
                               ("mcap.Writer", mcap_package_writer)) * 2:
-                io._write_mcap = fn
+                write._write_mcap = fn
                 t0 = time.perf_counter()
                 pipeline.write_outputs(out, lg, est, config=config)
                 print(f"{label}: {time.perf_counter() - t0:.1f} s for {T} steps, "
                       f"{os.path.getsize(out) / 1e6:.0f} MB")
         finally:
-            io._write_mcap = ours
+            write._write_mcap = ours
 
 
 if __name__ == "__main__":

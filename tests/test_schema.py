@@ -30,8 +30,9 @@ def test_the_plan_fields_are_defined_once():
     where = [(p.relative_to(ROOT).as_posix(), name) for p in SOURCES
              for name, text in _literal_tuples(p)
              if sum(f"'{f}'" in text for f in plan_names) >= len(plan_names) // 2]
-    # io's plausibility limits are a table over the fields, not a definition of them
-    assert where == [("jaxest/io.py", "PLAN_LIMITS"), ("jaxest/schema.py", "PLAN_FIELDS")], where
+    # the reader's plausibility limits are a table over the fields, not a definition of them
+    assert where == [("jaxest/logs/align.py", "PLAN_LIMITS"),
+                     ("jaxest/schema.py", "PLAN_FIELDS")], where
     assert set(io.PLAN_LIMITS) <= set(schema.plan_shapes())
     # and the derived forms agree with it
     assert io.PLAN_FIELDS is schema.PLAN_FIELDS
@@ -42,7 +43,8 @@ def test_the_plan_fields_are_defined_once():
 def test_lola_and_the_tuned_format_are_defined_once():
     texts = {p.relative_to(ROOT).as_posix(): p.read_text(encoding="utf-8") for p in SOURCES}
     assert [p for p, t in texts.items() if "60.885" in t] == ["jaxest/schema.py"]
-    assert [p for p, t in texts.items() if '"jaxest.tuned_params"' in t] == ["jaxest/tuned.py"]
+    assert [p for p, t in texts.items()
+            if '"jaxest.tuned_params"' in t] == ["jaxest/logs/tuned.py"]
     assert io.LOLA_ROBOT is schema.LOLA_ROBOT
     assert params.robot_params(schema.LOLA_ROBOT) == params.LOLA
 

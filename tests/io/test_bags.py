@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from jaxest import bags, cdr, io
+from jaxest import bags, io
+from jaxest.logs import cdr
 
 ROOT = Path(__file__).resolve().parents[2]
 WALK = ROOT / "data" / "walk.mcap"

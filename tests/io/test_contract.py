@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from jaxest import io
+from jaxest.logs import topics
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "LOG_FORMAT.md"
@@ -48,7 +49,7 @@ def _fields(title: str) -> dict[str, int]:
 def test_every_message_table_is_the_codes(title, fields):
     documented = _fields(title)
     if title.startswith("### `jaxest.Plan`"):
-        assert documented.pop("stance_switch") == -1  # an object or null (io._SWITCH_SCHEMA)
+        assert documented.pop("stance_switch") == -1  # an object or null (write._SWITCH_SCHEMA)
     assert documented == dict(fields)
 
 
@@ -59,7 +60,7 @@ def test_the_topics_and_schema_names_are_the_codes():
         schema = re.findall(r"`([\w.]+)`", cells[2])[0]
         for topic in re.findall(r"`(/[\w/]+)`", cells[0]):
             documented[topic] = schema
-    assert documented == {t: s.schema for t, s in io._SPECS.items()}
+    assert documented == {t: s.schema for t, s in topics._SPECS.items()}
 
 
 def test_the_robot_keys_are_the_codes():

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from jaxest import foxglove, io, rotations
+from jaxest.logs import foxglove as foxglove_impl
 
 ROOT = Path(__file__).resolve().parents[2]
 CURVE = ROOT / "data" / "curve.mcap"
@@ -143,7 +144,7 @@ def test_the_output_opens_with_mcap_core_and_matches_foxgloves_schemas(curve, tm
     t = got["topics"]
     assert t["/estimate"] == {"schema": "jaxest.Estimate", "encoding": "json", "count": T,
                               "validated": 0}
-    n = len(foxglove._every(curve.t_ns, foxglove.RATE_HZ))
+    n = len(foxglove_impl._every(curve.t_ns, foxglove.RATE_HZ))
     assert t["/foxglove/tf"]["validated"] == n and t["/foxglove/com"]["validated"] == n
     # the check can fail: a transform without its z is refused by the published schema
     bad = tmp_path / "bad.mcap"

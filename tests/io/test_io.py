@@ -20,6 +20,7 @@ from mcap.writer import CompressionType, Writer
 
 from jaxest import io as jio
 from jaxest.io import LogFormatError
+from jaxest.logs import decode, write
 
 T0 = 1_700_000_000_123_456_789  # absolute ns (not representable exactly as float64 seconds)
 STEP = 2_000_000  # 500 Hz plan
@@ -909,7 +910,8 @@ def test_write_log_from_a_read_log(tmp_path):
 
 def test_without_orjson(tmp_path, monkeypatch):
     """The standard-library JSON path reads and writes the same (NaN tokens included)."""
-    monkeypatch.setattr(jio, "_orjson", None)
+    monkeypatch.setattr(decode, "_orjson", None)  # the reader's JSON
+    monkeypatch.setattr(write, "_orjson", None)  # the writer's
     d = _arrays()
     jio.write_log(tmp_path / "w.mcap", d)
     log = jio.read_log(tmp_path / "w.mcap")
@@ -1029,7 +1031,7 @@ def test_failed_write_leaves_existing_output_untouched(tmp_path, monkeypatch):
     before = p.read_bytes()
 
     calls = {"n": 0}
-    real = jio._dumps
+    real = write._dumps
 
     def failing(obj):
         calls["n"] += 1
@@ -1037,7 +1039,7 @@ def test_failed_write_leaves_existing_output_untouched(tmp_path, monkeypatch):
             raise OSError("disk full (simulated)")
         return real(obj)
 
-    monkeypatch.setattr(jio, "_dumps", failing)
+    monkeypatch.setattr(write, "_dumps", failing)
     with pytest.raises(OSError, match="disk full"):
         jio.write_estimate(p, T0 + np.arange(T) * STEP, z6 + 1, z6, z6, z6, z3, z3)
     assert calls["n"] > 150
