@@ -1,0 +1,204 @@
+"""The estimator's inputs: a log's aligned arrays turned into the
+:class:`~jaxest.core.types.Steps` the filter scans over (:func:`prepare_steps`): per step the
+plane inputs of both planes, the stance switch and the IMU data in I (:class:`BipedInput`,
+:class:`ImuStep`), and the measurement vector with its mask where the measurement model reads
+the sensor directly.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxest  # noqa: F401  (float64)
+from jaxest.biped import dynamics as dyn
+from jaxest.biped import imu as imu_mod
+from jaxest.biped.config import EstimatorConfig
+from jaxest.core.data import make_steps
+from jaxest.core.notch import notch_imu
+from jaxest.core.types import Array, Steps
+
+
+class ImuStep(NamedTuple):
+    """IMU data prepared for one step (from :func:`prepare_steps`).
+
+    phi:      (2,) (phi_VIMS, phi_SIMS) [rad], eq. E.1/E.2.
+    dphi:     (2,) their rates [rad/s], eq. E.3/E.4.
+    acc:      (3,) gravity-free COM acceleration in the current I [m/s^2] (E.6/E.7 first term).
+    acc_prev: (3,) the previous sample's, expressed in the current I (eq. 3.39 for z_full).
+    """
+
+    phi: Array
+    dphi: Array
+    acc: Array
+    acc_prev: Array
+
+
+class BipedInput(NamedTuple):
+    """Everything one step of the estimator needs besides the state (leading axis T in Steps).
+
+    V, S:         :class:`~jaxest.biped.dynamics.PlaneInput` of the front and side plane.
+    switch_shift: (2,) shift of T's origin in I before the switch [m] (zeros if none).
+    switch_yaw:   () rotation of I about z at the switch [rad] (0 if none).
+    imu:          :class:`ImuStep`.
+    x_prev, x_pred: (n,) filled in by the filter for ``acc_evaluation="previous"``.
+    swing:        (2,) swing indicator of the right and left foot in [0, 1] (the planned
+                  foot height over ``swing_height``, clipped): the gain of the terrain states'
+                  random walk.
+    """
+
+    V: dyn.PlaneInput
+    S: dyn.PlaneInput
+    switch_shift: Array
+    switch_yaw: Array
+    imu: ImuStep
+    x_prev: Array
+    x_pred: Array
+    swing: Array
+
+
+# --------------------------------------------------------------------------- data
+def _forward_fill_index(mask: np.ndarray) -> np.ndarray:
+    """(T,) index of the last True at or before each step; before the first True, the first
+    True (a sensor that starts after the plan lends its first sample to the prior instead of
+    a NaN); 0 when there is none."""
+    idx = np.where(mask, np.arange(mask.shape[0]), -1)
+    filled = np.maximum.accumulate(idx)
+    return np.where(filled < 0, int(np.argmax(mask)), filled)
+
+
+def _previous_sample_index(mask: np.ndarray, last: np.ndarray, hold: bool) -> np.ndarray:
+    """Index of the sample before the current one: the thesis's held value of step k-1
+    (``hold``) or the previous distinct sample."""
+    if hold:
+        return np.concatenate([last[:1], last[:-1]])
+    samples = np.flatnonzero(mask)
+    if samples.size == 0:
+        return last
+    ordinal = np.maximum(np.cumsum(mask) - 1, 0)
+    return samples[np.maximum(ordinal - 1, 0)]
+
+
+def prepare_steps(
+    plan: dict,
+    imu: dict,
+    imu_mask: Array,
+    t: Array,
+    dt: Array,
+    config: EstimatorConfig = EstimatorConfig(),
+    *,
+    ft_right: dict | None = None,
+    ft_left: dict | None = None,
+    ft_mask: Array | None = None,
+    g: float = 9.81,
+) -> Steps:
+    """Turn a log's aligned arrays into the :class:`Steps` the estimator scans over.
+
+    plan: the ``jaxest.Plan`` fields, each (T, ...), plus ``switch`` (T,) bool,
+          ``switch_shift`` (T, 2), ``switch_yaw`` (T,).
+    imu:  ``orientation`` (T, 4), ``angular_velocity`` (T, 3), ``linear_acceleration`` (T, 3),
+          aligned to the plan steps; ``imu_mask`` (T,) True where a new sample arrived.
+    ft_right, ft_left: ``force``/``torque`` (T, 3) in T (KMS only), held between samples.
+    t, dt: (T,) step times and intervals [s].
+
+    Each held or previous IMU sample is converted to I with the current step's torso yaw,
+    which expresses it in the current I (what eq. 3.39 asks for at a stance switch). With
+    ``config.imu_notch``, the gyro and accelerometer samples are notched first
+    (:func:`jaxest.core.notch.notch_imu`).
+    """
+    mask = np.asarray(imu_mask, bool)
+    finite = np.all(np.isfinite(np.asarray(imu["orientation"])), -1) & np.all(
+        np.isfinite(np.asarray(imu["linear_acceleration"])), -1) & np.all(
+        np.isfinite(np.asarray(imu["angular_velocity"])), -1)
+    mask = mask & finite
+    if config.imu_notch is not None:
+        imu, _ = notch_imu(imu, mask, np.asarray(t), config.imu_notch)
+    last = _forward_fill_index(mask)
+    prev = _previous_sample_index(mask, last, config.imu_mode == "hold")
+
+    def sample(idx):
+        return imu_mod.ImuSample(*(np.asarray(imu[k])[idx] for k in
+                                   ("orientation", "angular_velocity", "linear_acceleration")))
+
+    def held(ft):
+        if ft is None:
+            return None
+        fm = np.ones(mask.shape, bool) if ft_mask is None else np.asarray(ft_mask, bool)
+        fm = fm & np.all(np.isfinite(np.asarray(ft["force"])), -1)
+        i = _forward_fill_index(fm)
+        return {k: np.asarray(ft[k])[i] for k in ("force", "torque")}
+
+    if config.imu_mode == "hold":
+        rows = np.cumsum(mask) > 0  # from the first sample on, every step
+    else:
+        rows = mask
+    host = ({k: np.asarray(v) for k, v in plan.items()}, sample(last), sample(prev),
+            held(ft_right), held(ft_left), rows, np.asarray(t, np.float64),
+            np.broadcast_to(np.asarray(dt, np.float64), mask.shape))
+    T = mask.shape[0]
+    if T == 0:
+        return _steps_arrays(config, float(g), *host)
+    # One program per (config, padded length): lengths are rounded up to whole blocks, the
+    # padding repeats the last step and is cut off again on the host.
+    T_pad = -(-T // _PREPARE_BLOCK) * _PREPARE_BLOCK
+    padded = jax.tree_util.tree_map(
+        lambda a: np.pad(a, [(0, T_pad - T)] + [(0, 0)] * (a.ndim - 1), mode="edge"), host)
+    steps = jax.device_get(_prepare_program(config, float(g), *padded))
+    return jax.device_put(jax.tree_util.tree_map(lambda a: a[:T], steps))
+
+
+_PREPARE_BLOCK = 1024
+
+
+def _steps_arrays(config: EstimatorConfig, g: float, plan: dict, cur: imu_mod.ImuSample,
+                  prev: imu_mod.ImuSample, right: dict | None, left: dict | None,
+                  rows: Array, t: Array, dt: Array) -> Steps:
+    """The array part of :func:`prepare_steps`, one traceable function of the host's
+    gathered samples: ``cur`` / ``prev`` the current and previous IMU sample of each step,
+    ``right`` / ``left`` the held wrenches (or None), ``rows`` (T,) bool the steps that
+    carry a measurement."""
+    yaw = jnp.asarray(plan["torso_yaw"])
+    new = imu_mod.imu_in_inertial_frame(cur, yaw, g=g, approximation=config.imu_approximation)
+    old = imu_mod.imu_in_inertial_frame(prev, yaw, g=g, approximation=config.imu_approximation)
+    phi_V, dphi_V, phi_S, dphi_S = imu_mod.plane_inclinations(
+        new, jnp.asarray(plan["torso_tilt"]), jnp.asarray(plan["torso_tilt_rate"]))
+    imu_step = ImuStep(
+        phi=jnp.stack([phi_V, phi_S], -1),
+        dphi=jnp.stack([dphi_V, dphi_S], -1),
+        acc=new.acceleration,
+        acc_prev=old.acceleration,
+    )
+    uV = dyn.plane_input(plan, "V", right, left)
+    uS = dyn.plane_input(plan, "S", right, left)
+    T = rows.shape[0]
+    n = config.n
+    feet = jnp.stack([jnp.asarray(plan["right_foot_position"])[:, 2],
+                      jnp.asarray(plan["left_foot_position"])[:, 2]], -1)
+    u = BipedInput(
+        V=uV,
+        S=uS,
+        switch_shift=jnp.asarray(plan["switch_shift"], jnp.float64),
+        switch_yaw=jnp.asarray(plan["switch_yaw"], jnp.float64),
+        imu=imu_step,
+        x_prev=jnp.zeros((T, n)),
+        x_pred=jnp.zeros((T, n)),
+        swing=jnp.clip(feet / config.swing_height, 0.0, 1.0),
+    )
+    z = jnp.zeros((T, config.m))
+    zmask = jnp.broadcast_to(jnp.asarray(rows)[:, None], z.shape)
+    if config.meas == "IMU":  # the sensor's own quantities, no previous estimate involved
+        a = imu_step.acc
+        z = z.at[:, :8].set(jnp.stack(
+            [imu_step.phi[:, 0], imu_step.dphi[:, 0], a[:, 1], a[:, 2],
+             imu_step.phi[:, 1], imu_step.dphi[:, 1], a[:, 0], a[:, 2]], -1))
+    k = 8 if config.meas != "FULL" else 12
+    if config.terrain:  # a foot's gap is measured while the plan has it on the ground
+        stance = feet < 0.2 * config.swing_height
+        zmask = zmask.at[:, k:k + 4].set(jnp.concatenate([stance, stance], -1))
+    return make_steps(z, mask=zmask, u=u, t=t, dt=dt)
+
+
+_prepare_program = jax.jit(_steps_arrays, static_argnums=(0, 1))
