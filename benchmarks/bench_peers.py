@@ -148,7 +148,7 @@ def biped_case(T: int) -> Case:
     model = E.make_model(config)
     init = E.initial_belief(params, steps)
     # the z_full measurements of jaxest's own run, for the peers (prepare_update is jaxest's)
-    from jaxest.core.ekf import prepare_row
+    from jaxest.core.scan import prepare_row
 
     res = jax.jit(filter, static_argnums=0)(model, params, noise, init, steps)
     prev = jnp.concatenate([init.mean[None], res.filtered.mean[:-1]])

@@ -6,6 +6,8 @@ filter, by gradient descent with optax over many logs in parallel.
 * :mod:`tuning.objectives` — ``objective(theta, batch) -> scalar``: innovation NLL, truth RMSE
   and NEES calibration, the rotation-rate smoothness/lag composite; optional
   rematerialisation;
+* :mod:`tuning.biped` — the thesis's estimator's side: per-plane Q/R layout, the model
+  parameters that can be fitted, the gyro-rate objective (everything else is generic);
 * :mod:`tuning.fit` — any optax optimizer (default: Adam with warmup + decay and clipping),
   minibatches, validation, early stopping, checkpoint/resume;
 * :mod:`tuning.output` — what a fit writes into the tuned-parameter file (:mod:`jaxest.tuned`);
@@ -29,20 +31,17 @@ from tuning.objectives import (
 )
 from jaxest.tuned import read as read_params
 from tuning.output import save_params
-from tuning.params import (
-    Bounds,
-    CovParam,
-    Parameterization,
-    Theta,
+from tuning.params import Bounds, CovParam, Parameterization, Theta, covariance, parameterization
+from tuning.biped import (
+    BIPED_MODEL_PATHS,
     biped_parameterization,
-    covariance,
-    parameterization,
+    biped_rate_objective,
 )
 
 __all__ = [
-    "Batch", "Bounds", "CovParam", "FitConfig", "FitResult",
-    "Parameterization", "Problem", "Theta", "biped_parameterization", "covariance",
-    "fit", "make_batch", "make_optimizer", "minibatch_indices",
+    "BIPED_MODEL_PATHS", "Batch", "Bounds", "CovParam", "FitConfig", "FitResult",
+    "Parameterization", "Problem", "Theta", "biped_parameterization", "biped_rate_objective",
+    "covariance", "fit", "make_batch", "make_optimizer", "minibatch_indices",
     "nees_objective", "nll_objective", "parameterization",
     "rate_objective", "read_params", "relative_rmse_objective", "rmse_objective",
     "save_params", "scan_filter", "schedule", "truth_objective", "valid_mask",

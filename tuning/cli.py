@@ -23,7 +23,7 @@ from jaxest.core.paths import get_path, set_path
 from tuning import objectives as O
 from tuning import output
 from tuning.fit import FitConfig, fit
-from tuning.params import BIPED_MODEL_PATHS, biped_parameterization
+from tuning.biped import BIPED_MODEL_PATHS, biped_parameterization, biped_rate_objective
 
 OBJECTIVES = ("nll", "nll_all", "truth", "rate")
 LIKELIHOODS = ("nll", "nll_all")
@@ -97,7 +97,7 @@ def with_model_uncertainty(logs, steps, params, uncertainty: Mapping[str, float]
     with that model parameter times f and times 1/f, so that the likelihood sees model errors
     of the stated size (one parameter at a time: 1 + 2 k copies of every log for k entries).
 
-    uncertainty: short names of :data:`tuning.params.BIPED_MODEL_PATHS` (or dotted paths into
+    uncertainty: short names of :data:`tuning.biped.BIPED_MODEL_PATHS` (or dotted paths into
     ``EstimatorParams``) to factors > 1. Returns the lists extended.
 
     Raises:
@@ -267,7 +267,7 @@ def tune_command(
         obj = O.relative_rmse_objective(problem, reference, nees_weight=NEES_WEIGHT,
                                         remat_chunk=remat_chunk)
     else:
-        obj = O.rate_objective(problem, remat_chunk=remat_chunk)
+        obj = biped_rate_objective(problem, remat_chunk=remat_chunk)
 
     # everything the objective holds as constants: the stored gradient program's key
     constants = (noise0, base_params, frozen_r, reference if objective == "truth" else None)

@@ -23,6 +23,7 @@ theta), so the result is the end point of the schedule and early stopping is off
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -331,33 +332,13 @@ def fit(
         stored = _stored_value_and_grad(objective, program_key, theta0, train,
                                         jnp.asarray(minibatch_indices(key, 0, n_logs, bs)), mask)
         value_and_grad = stored or value_and_grad
-    theta, opt_state, best_theta = theta0, opt.init(theta0), theta0
-    meta: dict[str, Any] = {"step": 0, "train_loss": [], "val_step": [], "val_loss": [],
-                            "step_time": [], "best_loss": None, "best_step": 0, "bad_evals": 0}
+    run = _Run(theta0, opt.init(theta0), theta0, key,
+               {"step": 0, "train_loss": [], "val_step": [], "val_loss": [], "step_time": [],
+                "best_loss": None, "best_step": 0, "bad_evals": 0})
     if resume is not None:
-        ck = load_checkpoint(resume, theta0, opt_state)
-        theta, opt_state, best_theta = ck["theta"], ck["opt_state"], ck["best_theta"]
-        key, meta = ck["key"], ck["meta"]
-
-    def checkpoint_now():
-        if config.checkpoint:
-            save_checkpoint(config.checkpoint, {"theta": theta, "opt_state": opt_state,
-                                                "best_theta": best_theta, "key": key,
-                                                "meta": meta})
-
-    def monitor(loss: float, step: int, th) -> bool:
-        """Record a monitored loss; True when early stopping triggers."""
-        nonlocal best_theta
-        best = meta["best_loss"]
-        if best is None or loss < best - config.min_delta:
-            meta["best_loss"], meta["best_step"], meta["bad_evals"] = loss, step, 0
-            best_theta = th
-        else:
-            meta["bad_evals"] += 1
-            if best is not None and loss < best:
-                meta["best_loss"], meta["best_step"] = loss, step
-                best_theta = th
-        return config.patience is not None and meta["bad_evals"] >= config.patience
+        ck = load_checkpoint(resume, theta0, run.opt_state)
+        run = _Run(ck["theta"], ck["opt_state"], ck["best_theta"], ck["key"], ck["meta"])
+    meta = run.meta
 
     progress = _Progress(config.progress, config.steps, meta["step"]) if config.progress \
         else None
@@ -366,30 +347,23 @@ def fit(
     try:
         for s in range(start, int(config.steps)):
             if s > start and config.checkpoint and s % config.checkpoint_every == 0:
-                checkpoint_now()
+                _checkpoint(run, config)
             if config.stop_after is not None and s >= config.stop_after:
                 interrupted = True
                 break
             t0 = time.perf_counter()
-            idx = jnp.asarray(minibatch_indices(key, s, n_logs, bs))
-            loss, g, gnorm = value_and_grad(theta, train, idx)
-            theta_before = theta
-            theta, opt_state = apply(theta, opt_state, g)
+            idx = jnp.asarray(minibatch_indices(run.key, s, n_logs, bs))
+            loss, g, gnorm = value_and_grad(run.theta, train, idx)
+            theta_before = run.theta
+            run.theta, run.opt_state = apply(run.theta, run.opt_state, g)
             loss = float(loss)
-            jax.block_until_ready(theta)
+            jax.block_until_ready(run.theta)
             dt = time.perf_counter() - t0
             meta["train_loss"].append(loss)
             meta["step_time"].append(dt)
-            vl = None
-            if val is not None and s % config.eval_every == 0:
-                vl = float(val_loss_fn(theta_before, val))
-                meta["val_step"].append(s)
-                meta["val_loss"].append(vl)
-                stop = monitor(vl, s, theta_before)
-            elif val is None and bs == n_logs:
-                stop = monitor(loss, s, theta_before)
-            else:
-                stop = False
+            vl, stop = _evaluate(run, config, s, loss, theta_before,
+                                 None if val is None else lambda th: val_loss_fn(th, val),
+                                 bs == n_logs)
             meta["step"] = s + 1
             if progress is not None:
                 progress.update(f"loss {loss:.5g}" + ("" if vl is None else f" val {vl:.5g}"))
@@ -397,8 +371,7 @@ def fit(
                 info = {"train_loss": loss, "val_loss": vl,
                         "lr": None if sched is None else float(sched(s)),
                         "grad_norm": float(gnorm), "time": dt}
-                if callback(s, info):
-                    stop = True
+                stop = bool(callback(s, info)) or stop
             if stop:
                 stopped = True
                 break
@@ -409,28 +382,92 @@ def fit(
     # the end point: its training loss (same compiled function) and validation loss
     final_train = final_val = None
     if not interrupted:
-        idx = jnp.asarray(minibatch_indices(key, meta["step"], n_logs, bs))
-        final_train = float(value_and_grad(theta, train, idx)[0])
-        if val is not None:
-            final_val = float(val_loss_fn(theta, val))
-            if meta.get("final_recorded") != meta["step"]:
-                meta["val_step"].append(meta["step"])
-                meta["val_loss"].append(final_val)
-                monitor(final_val, meta["step"], theta)
-        elif bs < n_logs:
-            meta["best_loss"] = final_train
-        elif meta.get("final_recorded") != meta["step"]:
-            monitor(final_train, meta["step"], theta)
-        meta["final_recorded"] = meta["step"]
+        idx = jnp.asarray(minibatch_indices(run.key, meta["step"], n_logs, bs))
+        final_train = float(value_and_grad(run.theta, train, idx)[0])
+        final_val = _record_end(run, config, final_train,
+                                None if val is None else float(val_loss_fn(run.theta, val)),
+                                bs == n_logs)
     if val is None and bs < n_logs:  # minibatch losses are not comparable: keep the end point
-        best_theta, meta["best_step"] = theta, meta["step"]
-    checkpoint_now()
+        run.best_theta, meta["best_step"] = run.theta, meta["step"]
+    _checkpoint(run, config)
+    return _result(run, val is not None, final_train, final_val, stopped, interrupted)
 
+
+@dataclasses.dataclass
+class _Run:
+    """The host-side state of one :func:`fit` (the loop's bookkeeping, never traced)."""
+
+    theta: PyTree
+    opt_state: PyTree
+    best_theta: PyTree
+    key: jax.Array
+    meta: dict
+
+
+def _checkpoint(run: _Run, config: FitConfig) -> None:
+    if config.checkpoint:
+        save_checkpoint(config.checkpoint, {"theta": run.theta, "opt_state": run.opt_state,
+                                            "best_theta": run.best_theta, "key": run.key,
+                                            "meta": run.meta})
+
+
+def _monitor(run: _Run, config: FitConfig, loss: float, step: int, theta: PyTree) -> bool:
+    """Record a monitored loss (the best one and its theta); True when early stopping
+    triggers (``config.patience`` evaluations without an improvement of ``min_delta``)."""
+    meta = run.meta
+    best = meta["best_loss"]
+    if best is None or loss < best - config.min_delta:
+        meta["best_loss"], meta["best_step"], meta["bad_evals"] = loss, step, 0
+        run.best_theta = theta
+    else:
+        meta["bad_evals"] += 1
+        if loss < best:
+            meta["best_loss"], meta["best_step"] = loss, step
+            run.best_theta = theta
+    return config.patience is not None and meta["bad_evals"] >= config.patience
+
+
+def _evaluate(run: _Run, config: FitConfig, step: int, loss: float, theta: PyTree,
+              val_loss: Callable[[PyTree], Any] | None, full_batch: bool
+              ) -> tuple[float | None, bool]:
+    """After a step from ``theta``: the validation loss (every ``eval_every`` steps, None
+    otherwise) and whether early stopping triggers. Without validation logs the training
+    loss is monitored when every step sees the whole batch."""
+    if val_loss is not None and step % config.eval_every == 0:
+        vl = float(val_loss(theta))
+        run.meta["val_step"].append(step)
+        run.meta["val_loss"].append(vl)
+        return vl, _monitor(run, config, vl, step, theta)
+    if val_loss is None and full_batch:
+        return None, _monitor(run, config, loss, step, theta)
+    return None, False
+
+
+def _record_end(run: _Run, config: FitConfig, final_train: float, final_val: float | None,
+                full_batch: bool) -> float | None:
+    """Monitor the end point's loss once (a resumed run does not count it twice)."""
+    meta = run.meta
+    if final_val is not None:
+        if meta.get("final_recorded") != meta["step"]:
+            meta["val_step"].append(meta["step"])
+            meta["val_loss"].append(final_val)
+            _monitor(run, config, final_val, meta["step"], run.theta)
+    elif not full_batch:
+        meta["best_loss"] = final_train
+    elif meta.get("final_recorded") != meta["step"]:
+        _monitor(run, config, final_train, meta["step"], run.theta)
+    meta["final_recorded"] = meta["step"]
+    return final_val
+
+
+def _result(run: _Run, has_val: bool, final_train: float | None, final_val: float | None,
+            stopped: bool, interrupted: bool) -> FitResult:
+    meta = run.meta
     tl = np.asarray(meta["train_loss"], float)
     return FitResult(
-        theta=best_theta,
-        final_theta=theta,
-        opt_state=opt_state,
+        theta=run.best_theta,
+        final_theta=run.theta,
+        opt_state=run.opt_state,
         step=int(meta["step"]),
         best_step=int(meta["best_step"]),
         best_loss=float("nan") if meta["best_loss"] is None else float(meta["best_loss"]),
@@ -439,7 +476,7 @@ def fit(
         val_loss=np.asarray(meta["val_loss"], float),
         step_time=np.asarray(meta["step_time"], float),
         initial_train_loss=float(tl[0]) if tl.size else float("nan"),
-        initial_val_loss=float(meta["val_loss"][0]) if val is not None and meta["val_loss"]
+        initial_val_loss=float(meta["val_loss"][0]) if has_val and meta["val_loss"]
         else None,
         final_train_loss=final_train,
         final_val_loss=final_val,

@@ -28,6 +28,7 @@ from jax.scipy.linalg import cho_factor, cho_solve
 from jaxest.core import ekf
 from jaxest.core import data as core_data
 from jaxest.core.model import StateSpaceModel, observation_and_jacobians
+from jaxest.core.scan import StepRecord, apply_reset, prepare_row, run_steps
 from jaxest.core.types import Array, Gaussian, PyTree, StepOutput, Steps
 from tuning.params import Parameterization, Theta
 
@@ -156,26 +157,13 @@ def _tuned(problem: Problem, theta: Theta, batch: Batch):
 
 
 # --------------------------------------------------------------------------- the scan
-def _pad_rows(tree: PyTree, n_pad: int, masked_steps: bool) -> PyTree:
-    """Append ``n_pad`` copies of the last row (masks False for Steps)."""
-    if n_pad == 0:
-        return tree
-    padded = jax.tree_util.tree_map(
-        lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad, axis=0)]), tree)
-    if masked_steps:
-        T = tree.mask.shape[0]
-        valid = (jnp.arange(T + n_pad) < T)[:, None]
-        padded = padded._replace(mask=padded.mask & valid)
-    return padded
-
-
 def scan_filter(
     model: StateSpaceModel,
     params: PyTree,
     noise,
     init: Gaussian,
     steps: Steps,
-    per_step: Callable[[Gaussian, StepOutput, PyTree], PyTree],
+    per_step: Callable[..., PyTree],
     extra: PyTree = None,
     remat_chunk: int | None = None,
     context: bool = False,
@@ -184,37 +172,18 @@ def scan_filter(
     (with ``context``: ``per_step(posterior, out, extra_row, StepContext(...))``).
 
     steps: Steps with leading axis T; extra: PyTree with leading axis T (e.g. the truth) or
-    None. Returns the stacked per-step outputs (leading axis T). With ``remat_chunk = c``
-    the scan runs over ceil(T/c) chunks of c steps, each chunk's inner scan wrapped in
-    ``jax.checkpoint`` (padding to a multiple of c uses masked steps whose outputs are cut
-    off, so the result does not depend on c).
+    None. Returns the stacked per-step outputs (leading axis T). ``remat_chunk``: see
+    :func:`jaxest.core.scan.run_steps` (the result does not depend on it).
     """
-    T = steps.z.shape[0]
 
-    def body(belief, xs):
-        row, ex = xs
-        posterior, out = ekf.step(model, params, noise, belief, row)
+    def keep(r: StepRecord) -> PyTree:
         if context:
-            return posterior, per_step(posterior, out, ex,
-                                       StepContext(model, params, noise, belief, row))
-        return posterior, per_step(posterior, out, ex)
+            return per_step(r.posterior, r.out, r.extra,
+                            StepContext(model, params, noise, r.prior, r.row))
+        return per_step(r.posterior, r.out, r.extra)
 
-    if remat_chunk is None or remat_chunk >= T:
-        _, ys = jax.lax.scan(body, init, (steps, extra))
-        return ys
-
-    c = int(remat_chunk)
-    n_chunks = -(-T // c)
-    n_pad = n_chunks * c - T
-    xs = (_pad_rows(steps, n_pad, True), _pad_rows(extra, n_pad, False))
-    xs = jax.tree_util.tree_map(lambda a: a.reshape((n_chunks, c) + a.shape[1:]), xs)
-
-    @jax.checkpoint
-    def chunk(belief, xs_c):
-        return jax.lax.scan(body, belief, xs_c)
-
-    _, ys = jax.lax.scan(chunk, init, xs)
-    return jax.tree_util.tree_map(lambda a: a.reshape((n_chunks * c,) + a.shape[2:])[:T], ys)
+    return run_steps(lambda b, row: ekf.step(model, params, noise, b, row), init, steps,
+                     keep=keep, extra=extra, remat_chunk=remat_chunk)
 
 
 class StepContext(NamedTuple):
@@ -279,11 +248,11 @@ def estimate_aware_innovation_cov(out: StepOutput, ctx: StepContext) -> Array:
     masks them).
     """
     model, params, noise, prior, row = ctx
-    prior, _ = ekf.apply_reset(model, params, prior, row)
+    prior, _ = apply_reset(model, params, prior, row)
     x_pred, P_pred = out.predicted
 
     def prepared(x_prev):
-        r = ekf.prepare_row(model, params, x_prev, x_pred, row)
+        r = prepare_row(model, params, x_prev, x_pred, row)
         return r.z, r.u
 
     G, u = jax.jacfwd(prepared, has_aux=True)(prior.mean)
@@ -539,27 +508,18 @@ def phase_lag(est: Array, ref: Array, max_lag: int) -> Array:
     return jnp.argmax(jnp.stack([corr(lag) for lag in range(max_lag + 1)]))
 
 
-def biped_measured_rate(steps: Steps) -> Array:
-    """(T, 2) the measured inclination rates (dphi_VIMS, dphi_SIMS) of biped Steps [rad/s]."""
-    return steps.u.imu.dphi
-
-
-BIPED_RATE_STATES = (3, 9)
-"""Indices of dphi_V and dphi_S in the biped state."""
-
-
 def rate_objective(
     problem: Problem,
     *,
-    rate_states: Sequence[int] = BIPED_RATE_STATES,
-    measured_rate: Callable[[Steps], Array] = biped_measured_rate,
+    rate_states: Sequence[int],
+    measured_rate: Callable[[Steps], Array],
     tau_steps: float = 10.0,
     roughness_weight: float = 1.0,
     lag_weight: float = 1.0,
     remat_chunk: int | None = None,
 ) -> Objective:
     """:func:`rate_penalty` of the filtered rates ``x[rate_states]`` against
-    ``measured_rate(steps) (T, k)`` (default the biped's gyro rates)."""
+    ``measured_rate(steps) (T, k)`` (the biped's: :func:`tuning.biped.biped_rate_objective`)."""
     idx = jnp.asarray(rate_states)
 
     def per_step(posterior: Gaussian, out: StepOutput, _):

@@ -124,6 +124,103 @@ def _tril_indices(s: int) -> tuple[np.ndarray, np.ndarray]:
     return np.tril_indices(s, -1)
 
 
+def _chol_raw(L: Array, lb) -> tuple[Array, Array]:
+    """Raw parameters of a Cholesky factor L (s, s): (bounded log L_ii^2 (s,), L_ij below)."""
+    i, j = _tril_indices(L.shape[0])
+    return _log_to_raw(jnp.log(jnp.diagonal(L) ** 2), lb), L[i, j]
+
+
+def _chol_cov(raw: tuple[Array, Array], lb) -> Array:
+    logd, off = raw
+    i, j = _tril_indices(logd.shape[0])
+    L = jnp.diag(jnp.exp(0.5 * _raw_to_log(logd, lb))).at[i, j].set(off)
+    return L @ L.T
+
+
+def _below(mask: Any) -> Any:
+    """The entries of a (s,) mask for the strictly lower triangle's rows (row i of L_ij)."""
+    return mask[_tril_indices(mask.shape[0])[0]]
+
+
+class _Kind(NamedTuple):
+    """How one group of a :func:`covariance` maps its raw parameters to its block (s, s).
+
+    encode(M, lb): raw parameters of a covariance block M. initial(blocks, lb): those of a
+    shared group from its blocks' initial values. matrix(raw, lb): the block. select(mask,
+    a, b): ``where(mask, a, b)`` leaf by leaf for a (s,) mask. mask(t): a (s,) bool as a tree
+    like raw. project(raw, lb): raw clipped into the bounds.
+    """
+
+    encode: Callable[[Array, Any], Any]
+    initial: Callable[[list, Any], Any]
+    matrix: Callable[[Any, Any], Array]
+    select: Callable[[Any, Any, Any], Any]
+    mask: Callable[[np.ndarray], Any]
+    project: Callable[[Any, Any], Any]
+
+
+_KINDS = {
+    "diag": _Kind(  # log-variances; a shared group starts at the geometric mean
+        encode=lambda M, lb: _log_to_raw(jnp.log(jnp.diagonal(M)), lb),
+        initial=lambda bl, lb: _log_to_raw(
+            jnp.mean(jnp.stack([jnp.log(jnp.diagonal(x)) for x in bl]), axis=0), lb),
+        matrix=lambda r, lb: jnp.diag(jnp.exp(_raw_to_log(r, lb))),
+        select=lambda m, a, b: jnp.where(m, a, b),
+        mask=jnp.asarray,
+        project=_project_raw,
+    ),
+    "cholesky": _Kind(  # the Cholesky factor; a shared group starts at the mean block's
+        encode=lambda M, lb: _chol_raw(jnp.linalg.cholesky(M), lb),
+        initial=lambda bl, lb: _chol_raw(jnp.linalg.cholesky(jnp.mean(jnp.stack(bl), axis=0)),
+                                         lb),
+        matrix=_chol_cov,
+        select=lambda m, a, b: (jnp.where(m, a[0], b[0]), jnp.where(_below(m), a[1], b[1])),
+        mask=lambda t: (jnp.asarray(t), jnp.asarray(_below(t))),
+        project=lambda r, lb: (_project_raw(r[0], lb), r[1]),
+    ),
+}
+
+
+class _Blocks(NamedTuple):
+    """The block layout of a :func:`covariance`: sizes, group ids, first rows, and per group
+    (in order of first appearance) its member blocks and the rows of its first block."""
+
+    blocks: list[int]
+    groups: list[int]
+    starts: np.ndarray
+    gids: list[int]
+    members: dict[int, list[int]]
+    rows: dict[int, np.ndarray]
+
+
+def _blocks(d: int, blocks: Sequence[int] | None, groups: Sequence[int] | None) -> _Blocks:
+    sizes = [d] if blocks is None else [int(b) for b in blocks]
+    if sum(sizes) != d:
+        raise ValueError(f"block sizes {sizes} do not sum to the dimension {d}")
+    ids = list(range(len(sizes))) if groups is None else [int(g) for g in groups]
+    if len(ids) != len(sizes):
+        raise ValueError("need one group id per block")
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+    gids = sorted(set(ids), key=ids.index)  # in order of first appearance
+    members = {g: [b for b in range(len(sizes)) if ids[b] == g] for g in gids}
+    for g, bs in members.items():
+        if len({sizes[b] for b in bs}) != 1:
+            raise ValueError(f"blocks of shared group {g} have different sizes")
+    rows = {g: np.arange(starts[bs[0]], starts[bs[0]] + sizes[bs[0]])
+            for g, bs in members.items()}
+    return _Blocks(sizes, ids, starts, gids, members, rows)
+
+
+def _group_log_bounds(bounds: Bounds | None, d: int, lay: _Blocks) -> dict:
+    """Each group's log-bounds (from the entries of its first block), None without bounds."""
+    if bounds is None:
+        return {g: None for g in lay.gids}
+    lo = np.broadcast_to(np.asarray(bounds.lo, np.float64), (d,))
+    hi = np.broadcast_to(np.asarray(bounds.hi, np.float64), (d,))
+    return {g: _log_bounds(Bounds(lo[r], hi[r], bounds.mode), (len(r),))
+            for g, r in lay.rows.items()}
+
+
 def covariance(
     init: Array,
     *,
@@ -146,112 +243,41 @@ def covariance(
     """
     init = jnp.asarray(init, jnp.float64)
     d = init.shape[0]
-    if kind not in ("diag", "cholesky"):
+    if kind not in _KINDS:
         raise ValueError(f"unknown covariance kind {kind!r}: use 'diag' or 'cholesky'")
-    blocks = [d] if blocks is None else [int(b) for b in blocks]
-    if sum(blocks) != d:
-        raise ValueError(f"block sizes {blocks} do not sum to the dimension {d}")
-    groups = list(range(len(blocks))) if groups is None else [int(g) for g in groups]
-    if len(groups) != len(blocks):
-        raise ValueError("need one group id per block")
-    starts = np.concatenate([[0], np.cumsum(blocks)[:-1]]).astype(int)
-    gids = sorted(set(groups), key=groups.index)  # in order of first appearance
-    members = {g: [b for b in range(len(blocks)) if groups[b] == g] for g in gids}
-    for g, bs in members.items():
-        if len({blocks[b] for b in bs}) != 1:
-            raise ValueError(f"blocks of shared group {g} have different sizes")
-    size = {g: blocks[members[g][0]] for g in gids}
-    first = {g: np.arange(starts[members[g][0]], starts[members[g][0]] + size[g]) for g in gids}
-
+    k_ = _KINDS[kind]
+    lay = _blocks(d, blocks, groups)
     frozen_full = np.zeros(d, bool) if frozen is None else np.asarray(frozen, bool)
     if frozen_full.shape != (d,):
         raise ValueError(f"frozen must have shape ({d},), got {frozen_full.shape}")
-    if bounds is not None:
-        lo_full = np.broadcast_to(np.asarray(bounds.lo, np.float64), (d,))
-        hi_full = np.broadcast_to(np.asarray(bounds.hi, np.float64), (d,))
-        lbs = {g: _log_bounds(Bounds(lo_full[first[g]], hi_full[first[g]], bounds.mode),
-                              (size[g],)) for g in gids}
-    else:
-        lbs = {g: None for g in gids}
-    frz = {g: jnp.asarray(frozen_full[first[g]]) for g in gids}
+    lbs = _group_log_bounds(bounds, d, lay)
+    frz = {g: jnp.asarray(frozen_full[r]) for g, r in lay.rows.items()}
 
     def block(M: Array, b: int) -> Array:
-        s0 = starts[b]
-        return M[s0:s0 + blocks[b], s0:s0 + blocks[b]]
+        s0, s = lay.starts[b], lay.blocks[b]
+        return M[s0:s0 + s, s0:s0 + s]
 
     def encode(M: Array) -> tuple:
         M = jnp.asarray(M, jnp.float64)
-        out = []
-        for g in gids:
-            Mg = block(M, members[g][0])
-            if kind == "diag":
-                out.append(_log_to_raw(jnp.log(jnp.diagonal(Mg)), lbs[g]))
-            else:
-                L = jnp.linalg.cholesky(Mg)
-                i, j = _tril_indices(size[g])
-                out.append((_log_to_raw(jnp.log(jnp.diagonal(L) ** 2), lbs[g]), L[i, j]))
-        return tuple(out)
+        return tuple(k_.encode(block(M, lay.members[g][0]), lbs[g]) for g in lay.gids)
 
     def initial_raw() -> tuple:
-        out = []
-        for g in gids:
-            bl = [block(init, b) for b in members[g]]
-            if kind == "diag":
-                logv = jnp.mean(jnp.stack([jnp.log(jnp.diagonal(x)) for x in bl]), axis=0)
-                out.append(_log_to_raw(logv, lbs[g]))
-            else:
-                L = jnp.linalg.cholesky(jnp.mean(jnp.stack(bl), axis=0))
-                i, j = _tril_indices(size[g])
-                out.append((_log_to_raw(jnp.log(jnp.diagonal(L) ** 2), lbs[g]), L[i, j]))
-        return tuple(out)
+        return tuple(k_.initial([block(init, b) for b in lay.members[g]], lbs[g])
+                     for g in lay.gids)
 
     raw0 = initial_raw()
 
-    def effective(raw: tuple) -> tuple:
-        """Raw parameters with frozen entries replaced by their initial (constant) values."""
-        out: list[Array | tuple[Array, Array]] = []
-        for k, g in enumerate(gids):
-            if kind == "diag":
-                out.append(jnp.where(frz[g], raw0[k], raw[k]))
-            else:
-                i, _ = _tril_indices(size[g])
-                out.append((jnp.where(frz[g], raw0[k][0], raw[k][0]),
-                            jnp.where(frz[g][i], raw0[k][1], raw[k][1])))
-        return tuple(out)
-
-    def group_matrix(k: int, g: int, r) -> Array:
-        if kind == "diag":
-            return jnp.diag(jnp.exp(_raw_to_log(r, lbs[g])))
-        logd, off = r
-        s = size[g]
-        i, j = _tril_indices(s)
-        L = jnp.diag(jnp.exp(0.5 * _raw_to_log(logd, lbs[g]))).at[i, j].set(off)
-        return L @ L.T
-
     def matrix(raw: tuple) -> Array:
-        raw = effective(raw)
-        mats = {g: group_matrix(k, g, raw[k]) for k, g in enumerate(gids)}
-        return jax.scipy.linalg.block_diag(*[mats[groups[b]] for b in range(len(blocks))])
+        # frozen entries keep their initial (constant) values
+        mats = {g: k_.matrix(k_.select(frz[g], raw0[k], raw[k]), lbs[g])
+                for k, g in enumerate(lay.gids)}
+        return jax.scipy.linalg.block_diag(*[mats[g] for g in lay.groups])
 
     def trainable() -> tuple:
-        out: list[Array | tuple[Array, Array]] = []
-        for g in gids:
-            t = ~np.asarray(frz[g])
-            if kind == "diag":
-                out.append(jnp.asarray(t))
-            else:
-                i, _ = _tril_indices(size[g])
-                out.append((jnp.asarray(t), jnp.asarray(t[i])))
-        return tuple(out)
+        return tuple(k_.mask(~np.asarray(frz[g])) for g in lay.gids)
 
     def project(raw: tuple) -> tuple:
-        out = []
-        for k, g in enumerate(gids):
-            if kind == "diag":
-                out.append(_project_raw(raw[k], lbs[g]))
-            else:
-                out.append((_project_raw(raw[k][0], lbs[g]), raw[k][1]))
-        return tuple(out)
+        return tuple(k_.project(raw[k], lbs[g]) for k, g in enumerate(lay.gids))
 
     def describe(raw: tuple) -> dict:
         M = np.asarray(matrix(raw))
@@ -261,7 +287,7 @@ def covariance(
             out["full"] = [[float(v) for v in row] for row in M]
         return out
 
-    layout = {"kind": kind, "blocks": blocks, "groups": groups,
+    layout = {"kind": kind, "blocks": lay.blocks, "groups": lay.groups,
               "frozen": [int(i) for i in np.flatnonzero(frozen_full)],
               "bounds": None if bounds is None else {
                   "lo": np.asarray(bounds.lo, float).tolist(),
@@ -310,6 +336,22 @@ class Parameterization(NamedTuple):
     project: Callable[[Theta], Theta]
     describe: Callable[[Theta], dict]
     layout: dict
+
+
+def _describe(dq: dict, dr: dict, dp0: dict | None, multipliers: dict, paths: dict) -> dict:
+    """The fitted values of :meth:`Parameterization.describe` from its parts' descriptions."""
+    out = {"Q_diag": dq["diag"], "R_diag": dr["diag"]}
+    out.update({f"{name}_full": d["full"] for name, d in (("Q", dq), ("R", dr)) if "full" in d})
+    if dp0 is not None:
+        out["P0_diag"] = dp0["diag"]
+    if paths:
+        out["model_multipliers"] = multipliers
+        out["model_paths"] = dict(paths)
+    return out
+
+
+def _bounds_json(b: Bounds | None) -> dict | None:
+    return None if b is None else {"lo": float(b.lo), "hi": float(b.hi), "mode": b.mode}
 
 
 def parameterization(
@@ -379,100 +421,12 @@ def parameterization(
                      {k: _project_raw(theta.model[k], mlb[k]) for k in paths})
 
     def describe(theta: Theta) -> dict:
-        dq, dr = q.describe(theta.Q), r.describe(theta.R)
-        out = {"Q_diag": dq["diag"], "R_diag": dr["diag"]}
-        if "full" in dq:
-            out["Q_full"] = dq["full"]
-        if "full" in dr:
-            out["R_full"] = dr["full"]
-        if p0 is not None:
-            out["P0_diag"] = p0.describe(theta.P0)["diag"]
-        if paths:
-            out["model_multipliers"] = {k: float(v) for k, v in multipliers(theta).items()}
-            out["model_paths"] = dict(paths)
-        return out
+        mult = {k: float(v) for k, v in multipliers(theta).items()}
+        return _describe(q.describe(theta.Q), r.describe(theta.R),
+                         None if p0 is None else p0.describe(theta.P0), mult, paths)
 
     layout = {"Q": q.layout, "R": r.layout, "P0": None if p0 is None else p0.layout,
-              "model": {k: {"path": paths[k], "bounds": None if k not in model_bounds else {
-                  "lo": float(model_bounds[k].lo), "hi": float(model_bounds[k].hi),
-                  "mode": model_bounds[k].mode}} for k in paths}}
+              "model": {k: {"path": paths[k], "bounds": _bounds_json(model_bounds.get(k))}
+                        for k in paths}}
     return Parameterization(init, noise, P0, params, apply, multipliers, trainable, project,
                             describe, layout)
-
-
-# --------------------------------------------------------------------------- the biped
-BIPED_MODEL_PATHS: dict[str, str] = {
-    "c_cont": "biped.contact.c_cont",  # contact stiffness [N/m]
-    "d_cont": "biped.contact.d_cont",  # contact damping [N s/m]
-    "mu0": "biped.contact.mu0",  # friction coefficient [-]
-    "m": "biped.robot.m",  # robot mass [kg]
-    "theta_V": "biped.robot.theta_V",  # inertia about x [kg m^2]
-    "theta_S": "biped.robot.theta_S",  # inertia about y [kg m^2]
-    "gamma": "gamma",  # weighting of the planes' vertical quantities [-]
-}
-"""Short names of :class:`~jaxest.biped.estimator.EstimatorParams` leaves that can be fitted."""
-
-
-def plane_layout(config: Any, share_planes: bool, dim: int, half: int
-                 ) -> tuple[list[int], list[int]]:
-    """Blocks and groups of a biped covariance of dimension ``dim`` whose planes have
-    ``half`` entries each: (V, S[, the rest: force, terrain, constraint rows])."""
-    if dim == 2 * half:
-        blocks = [half, half]
-    else:
-        blocks = [half, half, dim - 2 * half]
-    groups = [0, 0 if share_planes else 1] + ([2] if len(blocks) == 3 else [])
-    return blocks, groups
-
-
-def biped_parameterization(
-    config: Any,
-    noise0: Noise,
-    params0: Any | None = None,
-    *,
-    kind: str = "diag",
-    share_planes: bool = False,
-    fit_P0: bool = False,
-    model_params: Sequence[str] | Mapping[str, str] = (),
-    q_bounds: Bounds | None = None,
-    r_bounds: Bounds | None = None,
-    p0_bounds: Bounds | None = None,
-    model_bounds: Mapping[str, Bounds] | None = None,
-    frozen_q: Array | None = None,
-    frozen_r: Array | None = None,
-) -> Parameterization:
-    """The parameterisation for :mod:`jaxest.biped.estimator` with ``config``.
-
-    Q (n, n) and R (m, m) are block-diagonal over the V and S planes (and the external-force
-    block if configured); ``share_planes=True`` fits one block for both planes (the initial
-    value is the geometric mean of the two presets). ``kind``: "diag" or "cholesky" (per
-    block). ``fit_P0`` fits diag(P0) (``params0.P0`` is the initial value, written into
-    ``EstimatorParams.P0``). ``model_params``: short names of :data:`BIPED_MODEL_PATHS` (or
-    ``{name: path}``) fitted as multipliers.
-    """
-    n, m = noise0.Q.shape[0], noise0.R.shape[0]
-    qb, qg = plane_layout(config, share_planes, n, 6)
-    rb, rg = plane_layout(config, share_planes, m, 6 if config.meas == "FULL" else 4)
-    q = covariance(noise0.Q, kind=kind, blocks=qb, groups=qg, bounds=q_bounds, frozen=frozen_q)
-    r = covariance(noise0.R, kind=kind, blocks=rb, groups=rg, bounds=r_bounds, frozen=frozen_r)
-    p0 = None
-    if fit_P0:
-        if params0 is None:
-            raise ValueError("fit_P0 needs params0 (its P0 is the initial value)")
-        P0 = jnp.asarray(params0.P0)
-        P0 = P0.reshape((-1,) + P0.shape[-2:])[0]
-        p0 = covariance(P0, kind="diag", blocks=qb, groups=qg, bounds=p0_bounds)
-    if isinstance(model_params, Mapping):
-        paths = dict(model_params)
-    else:
-        paths = {k: BIPED_MODEL_PATHS.get(k, k) for k in model_params}
-    if params0 is not None:
-        for name, path in paths.items():
-            try:
-                get_path(params0, path)
-            except ValueError:
-                raise ValueError(f"unknown model parameter {name!r}; fit one of "
-                                 f"{', '.join(BIPED_MODEL_PATHS)} or a dotted path into "
-                                 "EstimatorParams") from None
-    return parameterization(noise0, q=q, r=r, p0=p0, p0_path="P0" if fit_P0 else None,
-                            model_params=paths, model_bounds=model_bounds)

@@ -31,6 +31,7 @@ from jaxest.core.model import (
     observation_and_jacobians,
     transition_and_jacobians,
 )
+from jaxest.core.scan import filter_step, run_steps, stack_result
 from jaxest.core.types import (
     Array,
     FilterResult,
@@ -134,31 +135,6 @@ def update(
     return Gaussian(x_post, P_post), e, S, ll, num_observed
 
 
-def prepare_row(
-    model: StateSpaceModel, params: PyTree, x_prev: Array, x_pred: Array, row: Steps
-) -> Steps:
-    """Apply the model's ``prepare_update`` hook (if any) to one row of data."""
-    if model.prepare_update is None:
-        return row
-    return model.prepare_update(params, x_prev, x_pred, row)
-
-
-def apply_reset(
-    model: StateSpaceModel, params: PyTree, belief: PyTree, row: Steps, to_full=None, from_full=None
-) -> tuple[PyTree, Array]:
-    """Apply the model's ``reset`` hook (if any) to the previous posterior.
-
-    ``to_full``/``from_full`` convert a square-root belief to a :class:`Gaussian` and back.
-    Returns ``(belief, flag ())``.
-    """
-    if model.reset is None:
-        return belief, jnp.asarray(False)
-    full = belief if to_full is None else to_full(belief)
-    new, flag = model.reset(params, full, row)
-    new = new if from_full is None else from_full(new)
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, belief), flag
-
-
 def step(
     model: StateSpaceModel,
     params: PyTree,
@@ -166,34 +142,16 @@ def step(
     belief: Gaussian,
     row: Steps,
 ) -> tuple[Gaussian, StepOutput]:
-    """One filter step: predict into step k with ``row.u``, then update with ``row.z``.
+    """One filter step: predict into step k with ``row.u``, then update with ``row.z``
+    (the model's hooks applied by :func:`jaxest.core.scan.filter_step`).
 
     ``row`` is one row of :class:`Steps` (no time axis). Returns the posterior and the
     step's :class:`StepOutput`.
     """
-    belief, was_reset = apply_reset(model, params, belief, row)
-    predicted, A, aux = predict(
-        model, params, noise, belief, row.u, row.t - row.dt, row.dt
-    )
-    row = prepare_row(model, params, belief.mean, predicted.mean, row)
-    posterior, e, S, ll, nobs = update(
-        model, params, noise, predicted, row.z, row.mask, row.u, row.t
-    )
-    A = jnp.where(was_reset, 0.0, A)
-    return posterior, StepOutput(predicted, A, e, S, ll, nobs, aux, was_reset)
-
-
-def _stack_result(filtered: Gaussian, out: StepOutput) -> FilterResult:
-    return FilterResult(
-        filtered=filtered,
-        predicted=out.predicted,
-        transition_jacobian=out.transition_jacobian,
-        innovation=out.innovation,
-        innovation_cov=out.innovation_cov,
-        log_likelihood=out.log_likelihood,
-        num_observed=out.num_observed,
-        aux=out.aux,
-        reset=out.reset,
+    return filter_step(
+        model, params, belief, row,
+        lambda b, r: predict(model, params, noise, b, r.u, r.t - r.dt, r.dt),
+        lambda p, r: update(model, params, noise, p, r.z, r.mask, r.u, r.t),
     )
 
 
@@ -203,18 +161,17 @@ def filter(  # noqa: A001  (the natural name; shadows the builtin only inside th
     noise: Noise,
     init: Gaussian,
     steps: Steps,
+    *,
+    remat_chunk: int | None = None,
 ) -> FilterResult:
-    """Run the EKF over a whole log with ``lax.scan``.
+    """Run the EKF over a whole log (:func:`jaxest.core.scan.run_steps`: ``lax.scan``).
 
     init: prior Gaussian of the state at step 0 (mean (n,), cov (n, n)).
-    steps: :class:`Steps` with leading axis T.
+    steps: :class:`Steps` with leading axis T. remat_chunk: rematerialise the reverse pass in
+    chunks of this many steps (see :func:`~jaxest.core.scan.run_steps`), or None.
     Returns a :class:`FilterResult` with leading axis T. For a batch of logs use
     ``jax.vmap(filter, in_axes=(None, None, None, 0, 0))`` (see :func:`batch_filter`).
     """
-
-    def body(belief, row):
-        posterior, out = step(model, params, noise, belief, row)
-        return posterior, (posterior, out)
-
-    _, (filtered, out) = jax.lax.scan(body, init, steps)
-    return _stack_result(filtered, out)
+    filtered, out = run_steps(lambda b, r: step(model, params, noise, b, r), init, steps,
+                              remat_chunk=remat_chunk)
+    return stack_result(filtered, out)

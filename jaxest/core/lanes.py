@@ -29,8 +29,8 @@ import jax.numpy as jnp
 
 from jaxest.core import smallmat as sm
 from jaxest.core.data import pad_batch
-from jaxest.core.ekf import _stack_result
 from jaxest.core.model import StateSpaceModel, observation_and_jacobians, transition_and_jacobians
+from jaxest.core.scan import filter_step, run_steps, stack_result
 from jaxest.core.types import FilterResult, Gaussian, Noise, PyTree, StepOutput, Steps
 
 # --------------------------------------------------------------------------- filter
@@ -39,44 +39,36 @@ def _lanes(fn, in_axes):
     return jax.vmap(fn, in_axes=in_axes, out_axes=-1)
 
 
-def _lane_step(model: StateSpaceModel, params: PyTree, p_ax, noise: Noise, belief, row: Steps):
+def _lane_step(model: StateSpaceModel, params: PyTree, p_ax, noise: Noise, belief: Gaussian,
+               row: Steps) -> tuple[Gaussian, StepOutput]:
     """One filter step on all lanes: belief mean (n, B), cov (n, n, B); row leaves (..., B)."""
-    x, P = belief
-    n, B = x.shape
     nw, nv = noise.Q.shape[-1], noise.R.shape[-1]
 
-    was_reset = jnp.zeros((B,), bool)
-    if model.reset is not None:
-        new, was_reset = _lanes(
-            lambda p, m_, c_, r_: model.reset(p, Gaussian(m_, c_), r_), (p_ax, -1, -1, -1)
-        )(params, x, P, row)
-        x = jnp.where(was_reset, new.mean, x)
-        P = jnp.where(was_reset, new.cov, P)
+    def lift(fn, n_args):  # a per-log hook (params first) mapped over the lanes
+        return _lanes(fn, (p_ax,) + (-1,) * (n_args - 1))
 
-    x_pred, A, W, aux = _lanes(
-        lambda p, x_, u_, t_, dt_: transition_and_jacobians(model, p, x_, u_, t_, dt_, nw),
-        (p_ax, -1, -1, -1, -1),
-    )(params, x, row.u, row.t - row.dt, row.dt)
-    Q = noise.Q[..., None] if W is None else sm.mm(sm.mm(W, noise.Q[..., None]), sm.tr(W))
-    P_pred = sm.predict_cov(A, P, Q)
+    def predict(b: Gaussian, r: Steps):
+        x_pred, A, W, aux = _lanes(
+            lambda p, x_, u_, t_, dt_: transition_and_jacobians(model, p, x_, u_, t_, dt_, nw),
+            (p_ax, -1, -1, -1, -1),
+        )(params, b.mean, r.u, r.t - r.dt, r.dt)
+        Q = noise.Q[..., None] if W is None else sm.mm(sm.mm(W, noise.Q[..., None]), sm.tr(W))
+        return Gaussian(x_pred, sm.predict_cov(A, b.cov, Q)), A, aux
 
-    if model.prepare_update is not None:
-        row = _lanes(lambda p, a, b, r: model.prepare_update(p, a, b, r), (p_ax, -1, -1, -1))(
-            params, x, x_pred, row
-        )
-    z_hat, Z, V = _lanes(
-        lambda p, x_, u_, t_: observation_and_jacobians(model, p, x_, u_, t_, nv),
-        (p_ax, -1, -1, -1),
-    )(params, x_pred, row.u, row.t)
-    R = noise.R[..., None] if V is None else sm.mm(sm.mm(V, noise.R[..., None]), sm.tr(V))
-    obs = jnp.logical_and(jnp.asarray(row.mask, bool), jnp.isfinite(row.z))  # (m, B)
-    e, Z, R = sm.masked_measurement(row.z, z_hat, Z, R, obs)
-    nobs = jnp.sum(obs, axis=0)
-    x_post, P_post, S, ll = sm.joseph_update(x_pred, P_pred, e, Z, R, nobs)
+    def correct(predicted: Gaussian, r: Steps):
+        x_pred, P_pred = predicted
+        z_hat, Z, V = _lanes(
+            lambda p, x_, u_, t_: observation_and_jacobians(model, p, x_, u_, t_, nv),
+            (p_ax, -1, -1, -1),
+        )(params, x_pred, r.u, r.t)
+        R = noise.R[..., None] if V is None else sm.mm(sm.mm(V, noise.R[..., None]), sm.tr(V))
+        obs = jnp.logical_and(jnp.asarray(r.mask, bool), jnp.isfinite(r.z))  # (m, B)
+        e, Z, R = sm.masked_measurement(r.z, z_hat, Z, R, obs)
+        nobs = jnp.sum(obs, axis=0)
+        x_post, P_post, S, ll = sm.joseph_update(x_pred, P_pred, e, Z, R, nobs)
+        return Gaussian(x_post, P_post), e, S, ll, nobs
 
-    A = jnp.where(was_reset, 0.0, A)
-    out = StepOutput(Gaussian(x_pred, P_pred), A, e, S, ll, nobs, aux, was_reset)
-    return (x_post, P_post), (Gaussian(x_post, P_post), out)
+    return filter_step(model, params, belief, row, predict, correct, lift=lift)
 
 
 def _to_lanes(tree: PyTree, axis: int) -> PyTree:
@@ -99,13 +91,11 @@ def _lane_filter_block(
     # (B, T, ...) -> (T, ..., B): the scan runs over T, every leaf keeps the batch last
     xs = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), steps)
 
-    def body(carry, row):
-        return _lane_step(model, lp, p_ax, noise, carry, row)
-
-    _, (filtered, out) = jax.lax.scan(body, (x0, P0), xs)
+    filtered, out = run_steps(lambda b, r: _lane_step(model, lp, p_ax, noise, b, r),
+                              Gaussian(x0, P0), xs)
     # (T, ..., B) -> (B, T, ...)
     back = lambda a: jnp.moveaxis(a, -1, 0)  # noqa: E731
-    return _stack_result(*jax.tree_util.tree_map(back, (filtered, out)))
+    return stack_result(*jax.tree_util.tree_map(back, (filtered, out)))
 
 
 def lane_filter(

@@ -13,19 +13,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxest.core.ekf import (
-    _stack_result,
-    apply_reset,
-    gaussian_log_likelihood,
-    masked_measurement,
-    observed_mask,
-    prepare_row,
-)
+from jaxest.core.ekf import gaussian_log_likelihood, masked_measurement, observed_mask
 from jaxest.core.model import (
     StateSpaceModel,
     observation_and_jacobians,
     transition_and_jacobians,
 )
+from jaxest.core.scan import filter_step, run_steps, stack_result
 from jaxest.core.types import (
     Array,
     FilterResult,
@@ -33,7 +27,6 @@ from jaxest.core.types import (
     Noise,
     PyTree,
     SqrtGaussian,
-    StepOutput,
     Steps,
 )
 
@@ -135,19 +128,13 @@ def sqrt_filter(
     def from_full(g):
         return SqrtGaussian(g.mean, jnp.linalg.cholesky(g.cov))
 
-    def body(belief, row):
-        belief, was_reset = apply_reset(model, params, belief, row, to_full, from_full)
-        predicted, A, aux = sqrt_predict(
-            model, params, noise_chol, belief, row.u, row.t - row.dt, row.dt
+    def step(belief, row):
+        return filter_step(
+            model, params, belief, row,
+            lambda b, r: sqrt_predict(model, params, noise_chol, b, r.u, r.t - r.dt, r.dt),
+            lambda p, r: sqrt_update(model, params, noise_chol, p, r.z, r.mask, r.u, r.t),
+            to_full=to_full, from_full=from_full,
         )
-        row = prepare_row(model, params, belief.mean, predicted.mean, row)
-        posterior, e, S, ll, nobs = sqrt_update(
-            model, params, noise_chol, predicted, row.z, row.mask, row.u, row.t
-        )
-        A = jnp.where(was_reset, 0.0, A)
-        out = StepOutput(predicted, A, e, S, ll, nobs, aux, was_reset)
-        return posterior, (posterior, out)
 
-    _, (filtered, out) = jax.lax.scan(body, init_sqrt, steps)
-    full = lambda g: Gaussian(g.mean, chol_outer(g.chol))  # noqa: E731
-    return _stack_result(full(filtered), out._replace(predicted=full(out.predicted)))
+    filtered, out = run_steps(step, init_sqrt, steps)
+    return stack_result(to_full(filtered), out._replace(predicted=to_full(out.predicted)))

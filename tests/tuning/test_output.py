@@ -11,7 +11,7 @@ import pytest
 from jaxest import pipeline
 from jaxest.biped import estimator as E
 from tuning import output
-from tuning.params import biped_parameterization
+from tuning.biped import biped_parameterization
 
 
 def test_pipeline_applies_every_fitted_quantity_of_a_file(tmp_path):
