@@ -49,7 +49,7 @@ import os
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Iterator, NamedTuple, Sequence
+from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 
@@ -57,6 +57,7 @@ import jaxest
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
 from jaxest.core import health as H
+from jaxest.core.types import Steps
 
 FORMAT = "jaxest.estimate/1"
 STATUSES = ("done", "diverged", "up to date", "refused", "failed")
@@ -286,7 +287,6 @@ def run_batch(
     fp_settings = settings_fingerprint(settings)
     outcomes: dict[Path, Outcome] = {}
     started = time.time()
-    model_kms = settings.config.model == "KMS"
 
     def finish(o: Outcome, log: Path, more: Sequence[str] = ()) -> None:
         outcomes[log] = o
@@ -297,30 +297,7 @@ def run_batch(
             echo(line)
 
     pending: dict[str, list] = {}  # preset source -> [(log path, target, Log, steps, params, fp)]
-    todo = []
-    for log, target in pairs:
-        try:
-            fp = {**input_fingerprint(log), "settings_sha256": fp_settings}
-        except OSError as exc:
-            finish(Outcome(str(log), str(target), "refused", f"{log}: {exc.strerror or exc}",
-                           "", 0), log)
-            continue
-        if not overwrite:
-            fresh, health = output_state(target, fp)
-            if fresh and settings.export and not table_path(target, settings.export).exists():
-                try:  # the table of an output an earlier run wrote without it
-                    from jaxest import tables
-
-                    with stop.writing(table_path(target, settings.export)):
-                        _export(target, settings.export, lambda: tables.load_estimate(target))
-                except (OSError, ValueError) as exc:
-                    fresh = False  # filter it again
-                    warn(f"warning: {target}: no table from the existing output ({exc})")
-            if fresh:
-                finish(Outcome(str(log), str(target), "up to date",
-                               "output complete, same input and settings", health, 0), log)
-                continue
-        todo.append((log, target, fp))
+    todo = _to_filter(pairs, fp_settings, settings, overwrite, finish, warn, stop)
     pad_to = settings.batch_size if len(todo) > settings.batch_size else None
 
     built: list[bool] = []  # whether a batch has run: the first one builds the program
@@ -339,29 +316,11 @@ def run_batch(
     while todo:
         stop.check()
         log, target, fp = todo.pop(0)
-        try:
-            lg = io.read_log(log, require_ft=model_kms)
-        except (io.LogFormatError, OSError) as exc:
-            finish(Outcome(str(log), str(target), "refused", str(exc), "", 0), log)
+        prepared = _prepared(log, target, settings, warn)
+        if isinstance(prepared, Outcome):
+            finish(prepared, log)
             continue
-        except Exception as exc:  # noqa: BLE001  (a reader bug must not stop the batch)
-            finish(Outcome(str(log), str(target), "failed",
-                           f"{log}: error while reading ({type(exc).__name__}: {exc})", "", 0),
-                   log)
-            continue
-        for w in lg.warnings:
-            if not model_kms and w.startswith("/ft/"):
-                continue  # the contact model does not use the force sensors
-            warn(f"warning: {log.name}: {w}")
-        try:
-            source = pipeline.source_preset(lg, settings.preset)
-            steps = pipeline.steps_from_log(lg, settings.config, settings.max_hold)
-            params = pipeline.params_from_log(lg, source, settings.config, settings.tuned)
-        except Exception as exc:  # noqa: BLE001
-            finish(Outcome(str(log), str(target), "failed",
-                           f"{log}: error while preparing the filter input "
-                           f"({type(exc).__name__}: {exc})", "", 0), log)
-            continue
+        source, lg, steps, params = prepared
         pending.setdefault(source, []).append((log, target, lg, steps, params, fp))
         if len(pending[source]) >= settings.batch_size:
             flush(source)
@@ -371,6 +330,74 @@ def run_batch(
         with stop.writing(report):
             write_report(report, pairs, outcomes, settings, started)
     return [outcomes[log] for log, _t in pairs]
+
+
+def _to_filter(pairs: list, fp_settings: str, settings: Settings, overwrite: bool,
+               finish: Callable, warn: Callable[[str], None], stop: Stop) -> list:
+    """The ``(log, target, fingerprint)`` of the logs to filter; the others (unreadable, or
+    with a complete output of the same input and settings) get their outcome now."""
+    todo = []
+    for log, target in pairs:
+        try:
+            fp = {**input_fingerprint(log), "settings_sha256": fp_settings}
+        except OSError as exc:
+            finish(Outcome(str(log), str(target), "refused", f"{log}: {exc.strerror or exc}",
+                           "", 0), log)
+            continue
+        if not overwrite:
+            fresh, health = _fresh_output(target, fp, settings, warn, stop)
+            if fresh:
+                finish(Outcome(str(log), str(target), "up to date",
+                               "output complete, same input and settings", health, 0), log)
+                continue
+        todo.append((log, target, fp))
+    return todo
+
+
+def _fresh_output(target: Path, fp: dict, settings: Settings, warn: Callable[[str], None],
+                  stop: Stop) -> tuple[bool, str]:
+    """Whether ``target`` is complete for the input and settings ``fp``, and its health line.
+    A complete output that lacks the table ``settings.export`` asks for gets the table now
+    (from the output); if that fails, the log is filtered again."""
+    fresh, health = output_state(target, fp)
+    if fresh and settings.export and not table_path(target, settings.export).exists():
+        try:  # the table of an output an earlier run wrote without it
+            from jaxest import tables
+
+            with stop.writing(table_path(target, settings.export)):
+                _export(target, settings.export, lambda: tables.load_estimate(target))
+        except (OSError, ValueError) as exc:
+            fresh = False  # filter it again
+            warn(f"warning: {target}: no table from the existing output ({exc})")
+    return fresh, health
+
+
+def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str], None]
+              ) -> Outcome | tuple[str, io.Log, Steps, Any]:
+    """Read and prepare one log: ``(preset source, Log, Steps, params)``, or the
+    :class:`Outcome` of a refused log (bad input, named by the reader) or a failed one (a
+    bug, which must not stop the batch). The reader's warnings go to ``warn``."""
+    model_kms = settings.config.model == "KMS"
+    try:
+        lg = io.read_log(log, require_ft=model_kms)
+    except (io.LogFormatError, OSError) as exc:
+        return Outcome(str(log), str(target), "refused", str(exc), "", 0)
+    except Exception as exc:  # noqa: BLE001  (a reader bug must not stop the batch)
+        return Outcome(str(log), str(target), "failed",
+                       f"{log}: error while reading ({type(exc).__name__}: {exc})", "", 0)
+    for w in lg.warnings:
+        if not model_kms and w.startswith("/ft/"):
+            continue  # the contact model does not use the force sensors
+        warn(f"warning: {log.name}: {w}")
+    try:
+        source = pipeline.source_preset(lg, settings.preset)
+        steps = pipeline.steps_from_log(lg, settings.config, settings.max_hold)
+        params = pipeline.params_from_log(lg, source, settings.config, settings.tuned)
+    except Exception as exc:  # noqa: BLE001
+        return Outcome(str(log), str(target), "failed",
+                       f"{log}: error while preparing the filter input "
+                       f"({type(exc).__name__}: {exc})", "", 0)
+    return source, lg, steps, params
 
 
 def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int | None,

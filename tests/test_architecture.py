@@ -11,31 +11,38 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: module -> layer; a module not listed here fails the test (a new module gets a layer)
 LAYER_OF = {
-    # base: leaves every layer may use (float64 switch, the contract's tables, byte codecs,
+    # base: leaves every layer may use (float64 switch, the contract's tables, rotations,
     # the compilation cache)
     "jaxest": "base", "jaxest._config": "base", "jaxest.schema": "base",
-    "jaxest.rotations": "base", "jaxest.cdr": "base", "jaxest.mcap_writer": "base",
-    "jaxest.cache": "base",
+    "jaxest.rotations": "base", "jaxest.cache": "base",
     # core: the generic differentiable EKF, nothing of the biped
     **{f"jaxest.core.{m}": "core" for m in (
         "data", "diagnostics", "ekf", "health", "lanes", "model", "notch", "parallel", "paths",
-        "sharding", "smallmat", "smoother", "sqrt", "theta", "types")},
+        "scan", "sharding", "smallmat", "smoother", "sqrt", "theta", "types")},
     "jaxest.core": "core",
     # model: the thesis's biped model and estimator (and the reference models of the tests)
     **{f"jaxest.biped.{m}": "model" for m in (
-        "params", "contact", "kinematics", "dynamics", "imu", "estimator")},
+        "params", "contact", "kinematics", "dynamics", "imu", "config", "steps", "estimator")},
     "jaxest.biped": "model", "jaxest.examples": "model",
     # sim: the gait generator and the 3-D simulator (the estimator never imports them)
-    "jaxest.sim": "sim", "jaxest.sim.gait": "sim", "jaxest.sim.simulate": "sim",
-    # logs: files in and out, with no estimator in them
+    **{f"jaxest.sim.{m}": "sim" for m in ("gait", "body", "sensors", "simulate")},
+    "jaxest.sim": "sim",
+    # logs: files in and out, with no estimator in them (the package jaxest.logs, and the
+    # modules that keep its public import paths)
+    **{f"jaxest.logs.{m}": "logs" for m in (
+        "align", "atomic", "bag_io", "bags", "cdr", "decode", "errors", "foxglove", "mcap_scan",
+        "mcap_writer", "read", "topics", "tuned", "write")},
+    "jaxest.logs": "logs",
     "jaxest.io": "logs", "jaxest.bags": "logs", "jaxest.tuned": "logs",
     "jaxest.foxglove": "logs",
     # app: from logs to estimates, the commands, evaluation and plots
     **{f"jaxest.{m}": "app" for m in (
         "pipeline", "outputs", "batch", "evaluation", "plots", "synthetic", "tables",
-        "cli")},
+        "cli", "cli.__main__", "cli.common", "cli.interrupt", "cli.commands_filter",
+        "cli.commands_sim")},
     # tuning: fitting through the filter (the design's own top-level package)
-    **{f"tuning.{m}": "tuning" for m in ("cli", "fit", "objectives", "output", "params")},
+    **{f"tuning.{m}": "tuning" for m in (
+        "biped", "cli", "fit", "objectives", "output", "params")},
     "tuning": "tuning",
 }
 MAY_IMPORT = {
@@ -48,9 +55,9 @@ MAY_IMPORT = {
     "tuning": {"base", "core", "model", "sim", "logs", "app", "tuning"},
 }
 #: the one import of tuning from jaxest: the `jaxest tune` command is tuning's command line
-EXCEPTIONS = {("jaxest.cli", "tuning.cli")}
+EXCEPTIONS = {("jaxest.cli.commands_filter", "tuning.cli")}
 # the packages' __init__ modules: re-exports only
-PACKAGES = {"jaxest", "jaxest.core", "jaxest.biped", "jaxest.sim", "tuning"}
+PACKAGES = {"jaxest", "jaxest.core", "jaxest.biped", "jaxest.sim", "jaxest.logs", "tuning"}
 
 
 def _modules() -> dict[str, Path]:
