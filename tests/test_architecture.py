@@ -38,7 +38,7 @@ LAYER_OF = {
     # app: from logs to estimates, the commands, evaluation and plots
     **{f"jaxest.{m}": "app" for m in (
         "pipeline", "outputs", "batch", "evaluation", "plots", "synthetic", "tables",
-        "cli", "cli.__main__", "cli.common", "cli.interrupt", "cli.commands_filter",
+        "__main__", "cli", "cli.__main__", "cli.common", "cli.interrupt", "cli.commands_filter",
         "cli.commands_sim")},
     # tuning: fitting through the filter (the design's own top-level package)
     **{f"tuning.{m}": "tuning" for m in (

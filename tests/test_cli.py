@@ -134,6 +134,19 @@ def test_version_is_the_installed_package_version():
     assert r.exit_code == 0 and r.stdout.strip() == version("jaxest") and not r.stderr
 
 
+def test_python_dash_m_jaxest_is_the_command_line():
+    import subprocess
+    import sys
+    from importlib.metadata import version
+
+    r = subprocess.run([sys.executable, "-m", "jaxest", "--version"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == version("jaxest"), r.stderr
+    r = subprocess.run([sys.executable, "-m", "jaxest", "--help"], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0 and "Usage: jaxest" in r.stdout and "filter" in r.stdout
+
+
 def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_path, capsys,
                                                              caplog):
     import tuning.cli
