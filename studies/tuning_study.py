@@ -47,7 +47,7 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import evaluation, io, pipeline, synthetic
 from jaxest.biped import estimator as E
-from tuning.cli import parse_uncertainty, tune_command
+from tuning.cli import TuneOptions, parse_uncertainty, tune_command
 
 TRAIN: tuple[tuple[str, int], ...] = (
     ("walk", 101), ("step_in_place", 103), ("curve", 104), ("push_x_50", 105),
@@ -175,11 +175,11 @@ def fit_one(objective: str, train: Sequence[str], steps: int, lr: float, out: Pa
             remat_chunk: int | None = 250, **options) -> None:
     """``jaxest tune`` on ``train`` with ``objective``, writing ``out``: diagonal Q per plane
     from the SIM presets and multipliers of ``model_params``; ``options`` go to
-    :func:`tuning.cli.tune_command` as they are (``fit_r``, ``imu_mode``, ``imu_notch``,
+    :class:`tuning.cli.TuneOptions` as they are (``fit_r``, ``imu_mode``, ``imu_notch``,
     ``meas``, ``external_force``, ``model_uncertainty``)."""
-    rc = tune_command(list(train), str(out), objective=objective, steps=steps, lr=lr,
-                      batch_size=batch_size, remat_chunk=remat_chunk, warmup=5,
-                      model_params=tuple(model_params), **options)
+    rc = tune_command(list(train), str(out), TuneOptions(
+        objective=objective, steps=steps, lr=lr, batch_size=batch_size,
+        remat_chunk=remat_chunk, warmup=5, model_params=tuple(model_params), **options))
     if rc != 0:
         raise SystemExit(f"jaxest tune failed with exit code {rc}")
 

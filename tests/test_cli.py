@@ -156,7 +156,8 @@ def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_pa
     assert tuple(c.value for c in KindChoice) == ("diag", "cholesky")
     real = tuning.cli.tune_command
     seen = {}
-    monkeypatch.setattr(tuning.cli, "tune_command", lambda logs, out, **kw: seen.update(kw) or 0)
+    monkeypatch.setattr(tuning.cli, "tune_command",
+                        lambda logs, out, options: seen.update(options._asdict()) or 0)
     for objective in tuning.cli.OBJECTIVES:
         for kind in ("diag", "cholesky"):
             r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
@@ -308,7 +309,8 @@ def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monk
     import tuning.cli
 
     seen = {}
-    monkeypatch.setattr(tuning.cli, "tune_command", lambda logs, out, **kw: seen.update(kw) or 0)
+    monkeypatch.setattr(tuning.cli, "tune_command",
+                        lambda logs, out, options: seen.update(options._asdict()) or 0)
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json")])
     assert r.exit_code == 0, r.output
     # unset options keep the estimator's own settings (robust: notches, force states, hold)

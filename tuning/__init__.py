@@ -11,7 +11,8 @@ filter, by gradient descent with optax over many logs in parallel.
 * :mod:`tuning.fit` — any optax optimizer (default: Adam with warmup + decay and clipping),
   minibatches, validation, early stopping, checkpoint/resume;
 * :mod:`tuning.output` — what a fit writes into the tuned-parameter file (:mod:`jaxest.tuned`);
-* :mod:`tuning.cli` — :func:`tune_command`, the ``jaxest tune`` job.
+* :mod:`tuning.cli` — :func:`tune_command` with :class:`TuneOptions`, the ``jaxest tune``
+  job (the same options object for the command line, Python and the study).
 """
 
 import jaxest  # noqa: F401  (float64)
@@ -37,6 +38,7 @@ from tuning.biped import (
     biped_parameterization,
     biped_rate_objective,
 )
+from tuning.cli import TuneOptions, tune_command
 
 __all__ = [
     "BIPED_MODEL_PATHS", "Batch", "Bounds", "CovParam", "FitConfig", "FitResult",
@@ -44,5 +46,6 @@ __all__ = [
     "covariance", "fit", "make_batch", "make_optimizer", "minibatch_indices",
     "nees_objective", "nll_objective", "parameterization",
     "rate_objective", "read_params", "relative_rmse_objective", "rmse_objective",
-    "save_params", "scan_filter", "schedule", "truth_objective", "valid_mask",
+    "TuneOptions", "save_params", "scan_filter", "schedule", "truth_objective",
+    "tune_command", "valid_mask",
 ]

@@ -1,8 +1,9 @@
 """``jaxest tune``: fit Q and R (and optionally P0, model parameters) on logs.
 
-:func:`tune_command` takes plain arguments so that the command-line layer only forwards
-them; it prints a summary (to ``stream``, stdout by default) and returns an exit code (0 ok,
-2 bad input). Errors and warnings go to stderr and to the "jaxest" logger.
+:func:`tune_command` takes the logs, the output path and a :class:`TuneOptions` (the one
+options object of the command line, the Python API and the study). It prints a summary (to
+``stream``, stdout by default) and returns an exit code (0 ok, 2 bad input). Errors and
+warnings go to stderr and to the "jaxest" logger.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import hashlib
 import logging
 import sys
 import time
-from typing import Mapping, Sequence
+from typing import Mapping, NamedTuple, Sequence
 
 import jax
 import numpy as np
@@ -153,91 +154,113 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
                         length=T)
 
 
+class TuneOptions(NamedTuple):
+    """Everything ``jaxest tune`` can be told besides its logs and output file: one object
+    for the command line (``jaxest tune``), the Python API (:func:`tune_command`) and the
+    tuning study (``studies.tuning_study``).
+
+    The estimator (as :func:`jaxest.pipeline.estimator_config` takes it): estimator
+    ("robust" or "thesis"); model, meas, external_force, theta, solver, imu_mode, imu_notch
+    (None keeps the estimator's). theta: theta-method parameter of the transition (0: the
+    thesis's explicit Euler, much faster to compile); solver: "newton", or "linear" (one
+    Newton iteration, :mod:`jaxest.core.theta`). imu_mode: "hold" (the thesis's re-use of
+    each IMU sample at every step; the likelihood scores each sample at the step it arrived)
+    or "mask" (each sample once). imu_notch: "off", "auto" or "18,31,52" [Hz] (notch the
+    IMU's resonances ahead of the filter, :mod:`jaxest.core.notch`); the file records it and
+    ``jaxest filter --params`` applies it. source: "SIM"/"REAL" presets (None: from the log).
+
+    What is fitted: objective, one of :data:`OBJECTIVES`: "nll" (innovation likelihood of
+    the sensor components, any log), "nll_all" (of every component, with
+    :func:`tuning.objectives.estimate_aware_innovation_cov`), "truth" (RMSE relative to the
+    presets' + NEES calibration, synthetic logs with /truth), "rate" (smooth, low-lag
+    rotation rate). kind: "diag" or "cholesky"; share_planes: one block for V and S; fit_p0:
+    also diag(P0); fit_r: False keeps R at the presets; model_params: e.g. ("c_cont",
+    "d_cont") multipliers (:data:`tuning.biped.BIPED_MODEL_PATHS`); model_uncertainty:
+    ``{name: factor}``, every training log is also filtered with that parameter scaled by
+    the factor and its inverse (:func:`with_model_uncertainty`).
+
+    The optimiser (:class:`tuning.fit.FitConfig`): steps, lr, warmup, batch_size, seed,
+    patience (early stopping on ``val``). Data and files: val (validation logs), resume /
+    checkpoint (npz checkpoint to continue from / to write), remat_chunk (steps per
+    rematerialised chunk, for long logs).
+    """
+
+    estimator: str = "robust"
+    model: str | None = None
+    meas: str | None = None
+    external_force: bool | None = None
+    theta: float | None = None
+    solver: str | None = None
+    imu_mode: str | None = None
+    imu_notch: str | None = None
+    source: str | None = None
+    objective: str = "nll"
+    kind: str = "diag"
+    share_planes: bool = False
+    fit_p0: bool = False
+    fit_r: bool = True
+    model_params: Sequence[str] = ()
+    model_uncertainty: Mapping[str, float] | None = None
+    steps: int = 200
+    lr: float = 0.05
+    warmup: int = 10
+    batch_size: int | None = None
+    seed: int = 0
+    patience: int | None = None
+    val: Sequence[str] | None = None
+    resume: str | None = None
+    checkpoint: str | None = None
+    remat_chunk: int | None = None
+
+
 def tune_command(
-    logs: list[str],
+    logs: Sequence[str],
     out: str,
-    model: str | None = None,
-    meas: str | None = None,
-    objective: str = "nll",
-    steps: int = 200,
-    val: list[str] | None = None,
-    lr: float = 0.05,
-    batch_size: int | None = None,
-    seed: int = 0,
-    resume: str | None = None,
-    checkpoint: str | None = None,
-    remat_chunk: int | None = None,
+    options: TuneOptions | None = None,
     *,
-    estimator: str = "robust",
-    source: str | None = None,
-    external_force: bool | None = None,
-    kind: str = "diag",
-    share_planes: bool = False,
-    fit_p0: bool = False,
-    model_params: Sequence[str] = (),
-    theta: float | None = None,
-    solver: str | None = None,
-    warmup: int = 10,
-    fit_r: bool = True,
-    imu_mode: str | None = None,
-    imu_notch: str | None = None,
-    model_uncertainty: Mapping[str, float] | None = None,
-    patience: int | None = None,
     progress: bool | str = True,
     stream=None,
+    **changes,
 ) -> int:
-    """Fit the biped estimator's noise on ``logs`` and write ``out`` (JSON, see
-    :mod:`tuning.output`).
-
-    logs / val: MCAP logs (LOG_FORMAT.md) for training / validation (early stopping with
-    ``patience``). model, meas, external_force: the estimator variant. objective: "nll"
-    (innovation likelihood of the sensor components, any log), "nll_all" (of every
-    component, with :func:`tuning.objectives.estimate_aware_innovation_cov`), "truth"
-    (weighted RMSE + NEES calibration, synthetic logs with /truth), "rate" (smooth, low-lag
-    rotation rate). steps, lr, batch_size, seed, warmup: the optimiser. resume / checkpoint:
-    npz checkpoint to continue from / to write.
-    remat_chunk: steps per rematerialised chunk (long logs). source: "SIM"/"REAL" presets
-    (default from the log). kind: "diag" or "cholesky"; share_planes: one block for V and S;
-    fit_p0: also fit diag(P0); model_params: e.g. ("c_cont", "d_cont") multipliers. theta:
-    theta-method parameter of the transition (None: the estimator's implicit Euler; 0: the
-    thesis's explicit Euler, much faster to compile); solver: its solver ("newton", or
-    "linear": one Newton iteration, :mod:`jaxest.core.theta`). fit_r: False keeps R at the presets
-    (Q, P0 and model parameters are fitted). imu_mode: the estimator's use of the IMU samples
-    ("hold": the thesis's re-use at every step, where the likelihood scores each sample at
-    the step it arrived; "mask": the filter uses each sample once). imu_notch: ``None`` or
-    "off", "auto" or "18,31,52" [Hz]: notch the IMU's resonances ahead of the filter
-    (:mod:`jaxest.core.notch`). The file records both, and
-    ``jaxest filter --params`` applies them. model_uncertainty: ``{name: factor}``, fit on
-    every training log also filtered with that model parameter scaled by the factor and its
-    inverse (:func:`with_model_uncertainty`), so that the fit allows for model errors of
-    that size. Returns the exit code.
+    """Fit the biped estimator's noise on ``logs`` (MCAP logs, LOG_FORMAT.md) with
+    ``options`` (:class:`TuneOptions`; keyword ``changes`` replace single fields of it, e.g.
+    ``tune_command(logs, out, objective="truth", steps=50)``) and write ``out`` (the
+    tuned-parameter file, :mod:`jaxest.tuned`). Prints a summary to ``stream`` (stdout by
+    default), with a progress display unless ``progress`` is False. Returns the exit code:
+    0, or 2 for bad input (named on stderr and the "jaxest" logger; nothing is written).
     """
+    unknown = sorted(set(changes) - set(TuneOptions._fields))
+    if unknown:
+        raise TypeError(f"tune_command() got unknown options {unknown}; see TuneOptions")
+    o = (options or TuneOptions())._replace(**changes)
     stream = sys.stdout if stream is None else stream
-    if objective not in OBJECTIVES:
-        _complain(f"error: unknown objective {objective!r}; use one of {', '.join(OBJECTIVES)}")
+    if o.objective not in OBJECTIVES:
+        _complain(f"error: unknown objective {o.objective!r}; use one of "
+                  f"{', '.join(OBJECTIVES)}")
         return 2
     if not logs:
         _complain("error: no training logs given")
         return 2
     try:
-        config = pipeline.estimator_config(estimator, model=model, meas=meas, theta=theta,
-                                           external_force=external_force, imu_mode=imu_mode,
-                                           imu_notch=imu_notch, solver=solver)
-        need_truth = objective == "truth"
+        config = pipeline.estimator_config(o.estimator, model=o.model, meas=o.meas,
+                                           theta=o.theta, external_force=o.external_force,
+                                           imu_mode=o.imu_mode, imu_notch=o.imu_notch,
+                                           solver=o.solver)
+        need_truth = o.objective == "truth"
         # hold mode re-uses each IMU sample at every step until the next: the likelihood
         # scores each sample once, at the step it arrived
-        new_only = objective in LIKELIHOODS and config.imu_mode == "hold"
+        new_only = o.objective in LIKELIHOODS and config.imu_mode == "hold"
         t0 = time.perf_counter()
-        tr_logs, src, tr_steps, tr_params = read_logs(logs, config, source, need_truth)
+        tr_logs, src, tr_steps, tr_params = read_logs(logs, config, o.source, need_truth)
         base_params = tr_params[0]
-        if model_uncertainty:
+        if o.model_uncertainty:
             tr_logs, tr_steps, tr_params = with_model_uncertainty(
-                tr_logs, tr_steps, tr_params, model_uncertainty)
-        train = log_batch(tr_logs, tr_steps, tr_params, remat_chunk, need_truth, new_only)
+                tr_logs, tr_steps, tr_params, o.model_uncertainty)
+        train = log_batch(tr_logs, tr_steps, tr_params, o.remat_chunk, need_truth, new_only)
         vbatch = None
-        if val:
-            v_logs, _, v_steps, v_params = read_logs(val, config, source, need_truth)
-            vbatch = log_batch(v_logs, v_steps, v_params, remat_chunk, need_truth, new_only)
+        if o.val:
+            v_logs, _, v_steps, v_params = read_logs(o.val, config, o.source, need_truth)
+            vbatch = log_batch(v_logs, v_steps, v_params, o.remat_chunk, need_truth, new_only)
         t_read = time.perf_counter() - t0
     except (OSError, ValueError) as exc:  # LogFormatError is a ValueError
         _complain(f"error: {exc}")
@@ -246,54 +269,55 @@ def tune_command(
         _complain(f"warning: logs mix presets {sorted(set(src))}; initial noise from {src[0]}")
 
     noise0 = E.noise_preset(src[0], config)
-    components = SENSOR_COMPONENTS.get(config.meas) if objective == "nll" else None
+    components = SENSOR_COMPONENTS.get(config.meas) if o.objective == "nll" else None
     if components is not None and len(components) == config.m:
         components = None  # every component: the plain likelihood
-    frozen_r = frozen_r_mask(config.m, components, fit_r)
+    frozen_r = frozen_r_mask(config.m, components, o.fit_r)
     try:
-        param = biped_parameterization(config, noise0, base_params, kind=kind,
-                                       share_planes=share_planes, fit_P0=fit_p0,
-                                       model_params=tuple(model_params), frozen_r=frozen_r)
+        param = biped_parameterization(config, noise0, base_params, kind=o.kind,
+                                       share_planes=o.share_planes, fit_P0=o.fit_p0,
+                                       model_params=tuple(o.model_params), frozen_r=frozen_r)
     except ValueError as exc:
         _complain(f"error: {exc}")
         return 2
     problem = O.Problem(E.make_model(config), param, E.initial_belief)
-    if objective in LIKELIHOODS:
-        obj = O.nll_objective(problem, components=components, remat_chunk=remat_chunk,
-                              estimate_aware=objective == "nll_all")
-    elif objective == "truth":
+    if o.objective in LIKELIHOODS:
+        obj = O.nll_objective(problem, components=components, remat_chunk=o.remat_chunk,
+                              estimate_aware=o.objective == "nll_all")
+    elif o.objective == "truth":
         # relative to the presets' own errors on the training logs: unit-free, 1 at the start
         reference = state_rmse(problem, param.init(), train, SCORED_STATES.values())
         obj = O.relative_rmse_objective(problem, reference, nees_weight=NEES_WEIGHT,
-                                        remat_chunk=remat_chunk)
+                                        remat_chunk=o.remat_chunk)
     else:
-        obj = biped_rate_objective(problem, remat_chunk=remat_chunk)
+        obj = biped_rate_objective(problem, remat_chunk=o.remat_chunk)
 
     # everything the objective holds as constants: the stored gradient program's key
-    constants = (noise0, base_params, frozen_r, reference if objective == "truth" else None)
+    constants = (noise0, base_params, frozen_r, reference if o.objective == "truth" else None)
     program_key = hashlib.sha256(repr((
-        E.config_to_dict(config), objective, kind, share_planes, fit_p0, tuple(model_params),
-        remat_chunk, components, NEES_WEIGHT, SCORED_STATES)).encode() + b"".join(
+        E.config_to_dict(config), o.objective, o.kind, o.share_planes, o.fit_p0,
+        tuple(o.model_params), o.remat_chunk, components, NEES_WEIGHT,
+        SCORED_STATES)).encode() + b"".join(
         np.ascontiguousarray(np.asarray(a)).tobytes()
         for a in jax.tree_util.tree_leaves(constants))).hexdigest()
-    fcfg = FitConfig(steps=int(steps), learning_rate=float(lr), warmup_steps=int(warmup),
-                     batch_size=batch_size, seed=int(seed), patience=patience,
-                     checkpoint=checkpoint, progress=progress)
+    fcfg = FitConfig(steps=int(o.steps), learning_rate=float(o.lr), warmup_steps=int(o.warmup),
+                     batch_size=o.batch_size, seed=int(o.seed), patience=o.patience,
+                     checkpoint=o.checkpoint, progress=progress)
     try:
         res = fit(obj, param.init(), train, vbatch, fcfg, trainable=param.trainable(),
-                  project=param.project, resume=resume, program_key=program_key)
+                  project=param.project, resume=o.resume, program_key=program_key)
     except (OSError, ValueError) as exc:
         _complain(f"error: {exc}")
         return 2
 
     output.save_params(out, param, res.theta,
                        config=output.estimator_config_dict(config, src[0]),
-                       train=logs, val=val or (), objective=objective, result=res,
-                       extra={"remat_chunk": remat_chunk, "batch_size": batch_size,
+                       train=logs, val=o.val or (), objective=o.objective, result=res,
+                       extra={"remat_chunk": o.remat_chunk, "batch_size": o.batch_size,
                               "likelihood_scores": "new IMU samples" if new_only else
-                              ("every step" if objective in LIKELIHOODS else None),
-                              "model_uncertainty": dict(model_uncertainty or {}),
-                              "learning_rate": lr, "seed": seed})
+                              ("every step" if o.objective in LIKELIHOODS else None),
+                              "model_uncertainty": dict(o.model_uncertainty or {}),
+                              "learning_rate": o.lr, "seed": o.seed})
     times = res.step_time
     per_step = float(np.median(times[1:])) if times.size > 1 else float(times[0])
 
@@ -301,9 +325,10 @@ def tune_command(
         return f"{a:.6g} -> {b:.6g}" if b is not None else f"{a:.6g}"
 
     copies = (f" ({len(tr_logs)} filter runs with the model uncertainty)"
-              if model_uncertainty else "")
-    print(f"tuned {len(logs)} log(s){copies}, {int(train.steps.z.shape[1])} steps each (padded), "
-          f"objective {objective}, {res.step} optimiser steps"
+              if o.model_uncertainty else "")
+    print(f"tuned {len(logs)} log(s){copies}, {int(train.steps.z.shape[1])} steps each "
+          "(padded), "
+          f"objective {o.objective}, {res.step} optimiser steps"
           + (" (stopped early)" if res.stopped_early else ""), file=stream)
     print(f"  train loss {fmt(res.initial_train_loss, res.final_train_loss)}", file=stream)
     if vbatch is not None:

@@ -222,22 +222,21 @@ def tune(
     imu_notch: Optional[str] = typer.Option(None, help="auto (robust's), off (thesis's) or '18,31,52' [Hz]: notch the IMU's structural resonances ahead of the filter, found per log (none found: nothing changes). The likelihood cannot fit R to a resonance. Recorded in the file; `jaxest filter --params` applies it."),
 ) -> None:
     """Fit Q and R (and optionally P0) by gradient descent through the filter over many logs."""
-    from tuning.cli import parse_uncertainty, tune_command
+    from tuning.cli import TuneOptions, parse_uncertainty, tune_command
 
     try:
         uncertainty = parse_uncertainty(model_uncertainty or ())
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--model-uncertainty")
-    code = tune_command(
-        [str(p) for p in logs], str(out), estimator=estimator.value,
-        model=model.value if model else None, meas=meas.value if meas else None,
-        objective=objective.value,
-        steps=steps, val=[str(p) for p in val] if val else None, lr=lr, batch_size=batch_size,
-        seed=seed, resume=str(resume) if resume else None,
-        checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk,
-        theta=theta, solver=solver.value if solver else None, fit_p0=fit_p0, kind=kind.value,
-        model_params=tuple(model_param or ()),
-        fit_r=fit_r, imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
-        model_uncertainty=uncertainty, external_force=external_force)
+    options = TuneOptions(
+        estimator=estimator.value, model=model.value if model else None,
+        meas=meas.value if meas else None, external_force=external_force, theta=theta,
+        solver=solver.value if solver else None, imu_mode=imu_mode.value if imu_mode else None,
+        imu_notch=imu_notch, objective=objective.value, kind=kind.value, fit_p0=fit_p0,
+        fit_r=fit_r, model_params=tuple(model_param or ()), model_uncertainty=uncertainty,
+        steps=steps, lr=lr, batch_size=batch_size, seed=seed,
+        val=[str(p) for p in val] if val else None, resume=str(resume) if resume else None,
+        checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk)
+    code = tune_command([str(p) for p in logs], str(out), options)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)

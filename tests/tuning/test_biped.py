@@ -12,7 +12,7 @@ import pytest
 from jaxest import examples as ex
 from jaxest import io as jio
 from jaxest.biped import estimator as E
-from tuning.cli import tune_command
+from tuning.cli import TuneOptions, tune_command
 
 T0 = 1_700_000_000_000_000_000
 STEP = 2_000_000  # 500 Hz
@@ -42,7 +42,7 @@ def standing_log_arrays(T: int, seed: int = 0) -> dict:
     return d
 
 
-def test_tune_command_refuses_bad_input_with_exit_2_and_writes_nothing(tmp_path):
+def test_tune_command_refuses_bad_input_with_exit_2_and_writes_nothing(tmp_path, capsys):
     """Bad input is refused before anything compiles. (A whole ``jaxest tune`` run, its file
     and ``jaxest filter --params`` with it are in tests/test_cli_as_typed_tune.py.)"""
     paths = []
@@ -55,6 +55,17 @@ def test_tune_command_refuses_bad_input_with_exit_2_and_writes_nothing(tmp_path)
     assert tune_command(paths, str(tmp_path / "x.json"), imu_notch="fast") == 2
     assert tune_command(paths, str(tmp_path / "x.json"), estimator="nope") == 2
     assert tune_command([str(tmp_path / "missing.mcap")], str(tmp_path / "x.json")) == 2
+    # one options object; keyword changes replace its fields, unknown names are refused
+    capsys.readouterr()
+    bad = TuneOptions(objective="bogus", steps=3)
+    assert tune_command(paths, str(tmp_path / "x.json"), bad) == 2
+    assert "unknown objective 'bogus'" in capsys.readouterr().err
+    assert tune_command(paths, str(tmp_path / "x.json"), bad, objective="nll",
+                        estimator="nope") == 2
+    err = capsys.readouterr().err
+    assert "objective" not in err and "nope" in err
+    with pytest.raises(TypeError, match="no_such_option"):
+        tune_command(paths, str(tmp_path / "x.json"), no_such_option=1)
     assert not (tmp_path / "x.json").exists()
 
 
