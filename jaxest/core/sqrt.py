@@ -6,6 +6,11 @@ Jacobians, so the covariance stays positive semi-definite by construction even w
 covariance update in full form would lose it to rounding. The result of :func:`sqrt_filter`
 has the same type and meaning as :func:`jaxest.core.ekf.filter`'s (full covariances, formed
 once at the end), so the two can be swapped.
+
+A measurement noise that enters through a Jacobian V (``additive_measurement_noise=False``)
+may make ``V R V^T`` singular at some states (a multiplicative noise at zero); its factor is
+then taken by QR, which needs no positive definiteness. (A Cholesky factorisation of it
+returned NaN there and spoiled every later step.)
 """
 
 from __future__ import annotations
@@ -85,11 +90,16 @@ def sqrt_update(
     z_hat, Z, V = observation_and_jacobians(
         model, params, x_pred, u, t, noise_chol.R.shape[-1]
     )
-    Rk = chol_outer(noise_chol.R) if V is None else chol_outer(V @ noise_chol.R)
     observed = observed_mask(z, mask)
-    e, Z, Rk = masked_measurement(z, z_hat, Z, Rk, observed)
+    if V is None:  # additive noise: R is positive definite, its factor a Cholesky one
+        e, Z, Rk = masked_measurement(z, z_hat, Z, chol_outer(noise_chol.R), observed)
+        LR = jnp.linalg.cholesky(Rk)
+    else:  # V R V^T may be singular where V is (e.g. a multiplicative noise at 0): by QR
+        LV = V @ noise_chol.R
+        e, Z, _ = masked_measurement(z, z_hat, Z, chol_outer(LV), observed)
+        LR = tria(jnp.concatenate([jnp.where(observed[:, None], LV, 0.0),
+                                   jnp.diag(jnp.where(observed, 0.0, 1.0))], axis=1))
     m = e.shape[-1]
-    LR = jnp.linalg.cholesky(Rk)
 
     pre = jnp.block([[LR, Z @ L], [jnp.zeros((n, m), L.dtype), L]])
     post = tria(pre)
