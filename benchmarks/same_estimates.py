@@ -184,7 +184,8 @@ def main(argv=None) -> int:
         return 0
     before = json.loads(a.compare.read_text())
     worst = 0.0
-    missing = sorted(set(before) ^ set(now))
+    ran = {*a.only.split(","), *(["study"] if a.study else [])}  # a part not run is no miss
+    missing = sorted(k for k in set(before) ^ set(now) if k.split("/")[0] in ran)
     for key in sorted(set(before) & set(now)):
         x, y = np.asarray(before[key], float), np.asarray(now[key], float)
         if x.shape != y.shape:
