@@ -211,12 +211,6 @@ def _feet(q: Array, tau: Array, u: StepInput, robot: RobotParams) -> tuple[Array
     return pts, K, L
 
 
-def _positions(q: Array, tau: Array, u: StepInput, robot: RobotParams) -> _Pos:
-    r_C, R_IB, R_IT = _body(q, tau, u)
-    pts, K, L = _feet(q, tau, u, robot)
-    return _Pos(r_C, R_IB, R_IT, pts, K, L)
-
-
 def ground_height(p_xy: Array, u: StepInput) -> Array:
     """Ground height [m] under points p_xy (..., 2) given in the current I (C1 board box)."""
     H, x0, Lb, e = u.board[0], u.board[1], u.board[2], u.board[3]
