@@ -152,6 +152,15 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
 
 
+def markdown_table(header: list[str], rows: list[list], fmt: str = "{:.3g}") -> str:
+    """A Markdown table of ``rows`` under ``header``; floats are formatted with ``fmt``, the
+    rest with ``str`` (the notebooks' tables)."""
+    cell = lambda v: fmt.format(v) if isinstance(v, (float, np.floating)) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
 def markdown(results: dict[str, dict[str, dict]], states: tuple[str, ...] = STATES) -> str:
     """A Markdown table of :func:`compare` results: one row per log and state with the
     estimate's RMSE and peak, the reference's RMSE and kind, their ratio and the truth's

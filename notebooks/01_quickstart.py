@@ -45,6 +45,8 @@ import numpy as np
 import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
+from jaxest.evaluation import markdown_table
+
 ROOT = next(p for p in (Path.cwd(), *Path.cwd().parents) if (p / "data" / "walk.mcap").is_file())
 DATA = ROOT / "data"
 OUT = Path(os.environ.get("JAXEST_NOTEBOOK_OUT") or tempfile.mkdtemp(prefix="jaxest-nb-"))
@@ -53,10 +55,7 @@ OUT.mkdir(parents=True, exist_ok=True)
 
 def table(header, rows, fmt="{:.3g}"):
     """Show rows as a Markdown table (numbers formatted with fmt)."""
-    cell = lambda v: fmt.format(v) if isinstance(v, (float, np.floating)) else str(v)
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
-    display(Markdown("\n".join(lines)))
+    display(Markdown(markdown_table(header, rows, fmt)))
 
 
 T_START = time.perf_counter()

@@ -150,7 +150,7 @@ def test_python_dash_m_jaxest_is_the_command_line():
 def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_path, capsys,
                                                              caplog):
     import tuning.cli
-    from jaxest.cli import KindChoice, ObjectiveChoice
+    from jaxest.cli.common import KindChoice, ObjectiveChoice
 
     assert tuple(c.value for c in ObjectiveChoice) == tuning.cli.OBJECTIVES
     assert tuple(c.value for c in KindChoice) == ("diag", "cholesky")
@@ -333,7 +333,7 @@ def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monk
 
 def test_the_solver_option_changes_only_the_solver():
     from jaxest.biped import estimator as E
-    from jaxest.cli import SolverChoice, _estimator_config
+    from jaxest.cli.common import SolverChoice, _estimator_config
     from jaxest.pipeline import estimator_config
 
     for config in (_estimator_config(None, None, solver=SolverChoice.linear),

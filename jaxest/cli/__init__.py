@@ -32,24 +32,7 @@ import typer
 
 from jaxest.cli.commands_filter import evaluate, filter_cmd, plot, tune
 from jaxest.cli.commands_sim import convert, demo, demo_core, simulate
-from jaxest.cli.common import (  # noqa: F401  (re-exported)
-    EXIT_BAD_INPUT,
-    EXIT_CHECK_FAILED,
-    EXIT_CODES_HELP,
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EstimatorChoice,
-    ExportChoice,
-    ImuModeChoice,
-    KindChoice,
-    MeasChoice,
-    ModelChoice,
-    ObjectiveChoice,
-    PresetChoice,
-    SolverChoice,
-    _estimator_config,
-    _warn,
-)
+from jaxest.cli.common import EXIT_CODES_HELP, _warn
 
 app = typer.Typer(
     add_completion=False,
