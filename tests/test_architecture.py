@@ -17,8 +17,8 @@ LAYER_OF = {
     "jaxest.rotations": "base", "jaxest.cache": "base",
     # core: the generic differentiable EKF, nothing of the biped
     **{f"jaxest.core.{m}": "core" for m in (
-        "data", "diagnostics", "ekf", "health", "lanes", "model", "notch", "parallel", "paths",
-        "scan", "sharding", "smallmat", "smoother", "sqrt", "theta", "types")},
+        "data", "diagnostics", "dsp", "ekf", "health", "lanes", "model", "notch", "parallel",
+        "paths", "scan", "sharding", "smallmat", "smoother", "sqrt", "theta", "types")},
     "jaxest.core": "core",
     # model: the thesis's biped model and estimator (and the reference models of the tests)
     **{f"jaxest.biped.{m}": "model" for m in (

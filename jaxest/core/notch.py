@@ -20,8 +20,9 @@ cascade of causal second-order IIR notches (what flight controllers do with gyro
 The notches are causal, so an estimate never uses future samples (as on the robot). A notch
 of bandwidth ``b`` at ``f0`` delays a component at ``f << f0`` by about
 ``b / (2 pi f0^2)`` s (0.6 ms for 1.2 Hz at 18 Hz). The orientation quaternion is left alone:
-it is the IMU's own fused estimate, not a raw sensor channel. Plain numpy/scipy (not traced):
-this runs once per log when its steps are prepared.
+it is the IMU's own fused estimate, not a raw sensor channel. Plain numpy (not traced; the
+spectral routines are :mod:`jaxest.core.dsp`'s): this runs once per log when its steps are
+prepared.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ import dataclasses
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from scipy import ndimage, signal
+
+from jaxest.core import dsp
 
 
 class Notch(NamedTuple):
@@ -125,18 +127,18 @@ def find_resonances(x: np.ndarray, fs: float, config: NotchConfig = NotchConfig(
     nperseg = int(min(fs / config.resolution, x.size // 4)) if np.isfinite(fs) else 0
     if nperseg < 32:
         return ()
-    f, p = signal.welch(x - x.mean(), fs=fs, nperseg=nperseg, detrend="linear")
+    f, p = dsp.welch(x - x.mean(), fs, nperseg)
     df = f[1] - f[0]
     if not np.any(p > 0):
         return ()
     logp = np.log(np.maximum(p, np.max(p) * 1e-300))
-    floor = ndimage.median_filter(logp, size=max(9, int(round(6.0 / df)) | 1), mode="nearest")
+    floor = dsp.running_median(logp, max(9, int(round(6.0 / df)) | 1))
     search = (f >= config.fmin) & (f <= 0.45 * fs)
-    peaks, _ = signal.find_peaks(logp)
+    peaks = dsp.local_maxima(logp)
     peaks = [k for k in peaks if search[k] and logp[k] - floor[k] > np.log(config.prominence)]
     if not peaks:
         return ()
-    widths = signal.peak_widths(p, peaks, rel_height=0.5)[0] * df
+    widths = dsp.half_prominence_widths(p, np.asarray(peaks)) * df
     found = []
     for k, w in zip(peaks, widths):
         a, b, c = logp[k - 1], logp[k], logp[k + 1]
@@ -153,8 +155,7 @@ def _sos(notches: Sequence[Notch], fs: float) -> np.ndarray | None:
     for n in notches:
         if not 0.0 < n.frequency < 0.5 * fs:
             continue
-        b, a = signal.iirnotch(n.frequency, n.frequency / n.bandwidth, fs=fs)
-        rows.append(np.concatenate([b, a]))
+        rows.append(dsp.notch_section(n.frequency, n.frequency / n.bandwidth, fs))
     return np.array(rows) if rows else None
 
 
@@ -174,8 +175,7 @@ def notch_signal(x: np.ndarray, t: np.ndarray, notches: Sequence[Notch]) -> np.n
     cuts = np.flatnonzero(d > 3.0 * np.median(d)) + 1
     out = np.empty_like(x)
     for seg in np.split(np.arange(x.size), cuts):
-        zi = signal.sosfilt_zi(sos) * x[seg[0]]
-        out[seg], _ = signal.sosfilt(sos, x[seg], zi=zi)
+        out[seg] = dsp.sos_filter(sos, x[seg])
     return out
 
 

@@ -84,8 +84,9 @@ def test_samples_snapped_to_the_step_grid_keep_their_rate_and_only_samples_chang
     assert "31 Hz" in N.describe(used) and "linear_acceleration none" in N.describe(used)
     shared, used = N.notch_imu(imu, mask, t, N.NotchConfig())  # default: the sensor's modes
     assert used["angular_velocity"] == (used["angular_velocity"][1],) * 3
-    np.testing.assert_array_equal(shared["angular_velocity"][mask, 1],
-                                  out["angular_velocity"][mask, 1])
+    # the same notch (the merge's weighted mean may move its frequency by an ulp)
+    np.testing.assert_allclose(shared["angular_velocity"][mask, 1],
+                               out["angular_velocity"][mask, 1], rtol=1e-9, atol=1e-15)
     assert not np.allclose(shared["angular_velocity"][mask, 0], gyro[mask, 0])
     fixed, used = N.notch_imu(imu, mask, t, N.NotchConfig(frequencies=(31.0, 120.0)))
     assert used["angular_velocity"][0] == (N.Notch(31.0, 2.0),)  # 120 Hz > Nyquist: dropped
