@@ -165,9 +165,8 @@ def sos_filter(sos: np.ndarray, x: np.ndarray, block: int = 256) -> np.ndarray:
     toeplitz = np.where(lag >= 0, impulse[np.clip(lag, 0, None)], 0.0)  # (L, L)
     to_end = (powers[length - 1::-1] @ B).T  # (n, L): column j is A^(L-1-j) B
     n_blocks = -(-x.size // length)
-    u = np.zeros(n_blocks * length)
-    u[: x.size] = x
-    u = u.reshape(n_blocks, length)
+    u = np.zeros((n_blocks, length))
+    u.reshape(-1)[: x.size] = x
     driven = u @ to_end.T  # (blocks, n): each block's end state from its own input
     states = np.empty((n_blocks, n))
     states[0] = np.linalg.solve(np.eye(n) - A, B) * x[0]

@@ -134,8 +134,8 @@ def find_resonances(x: np.ndarray, fs: float, config: NotchConfig = NotchConfig(
     logp = np.log(np.maximum(p, np.max(p) * 1e-300))
     floor = dsp.running_median(logp, max(9, int(round(6.0 / df)) | 1))
     search = (f >= config.fmin) & (f <= 0.45 * fs)
-    peaks = dsp.local_maxima(logp)
-    peaks = [k for k in peaks if search[k] and logp[k] - floor[k] > np.log(config.prominence)]
+    peaks = [k for k in dsp.local_maxima(logp)
+             if search[k] and logp[k] - floor[k] > np.log(config.prominence)]
     if not peaks:
         return ()
     widths = dsp.half_prominence_widths(p, np.asarray(peaks)) * df
