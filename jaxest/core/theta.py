@@ -18,11 +18,18 @@ implicit, or Rosenbrock, Euler method): exactly one Newton iteration from x_k,
     x_{k+1} = x_k + (I - theta dt J(x_k))^{-1} dt f_t(x_k),   J = df/dx,
 
 as stable as the implicit step on stiff linear(ised) dynamics and equal to it on linear
-ones, with no loop and no line search in the program (a smaller program that compiles
-faster). Its ``"implicit"`` linearisation is the Newton solver's, taken at the point it
-returns (exact where that point solves eq. 2.16; :attr:`ThetaInfo.residual` says how far it
-is from that), ``"unrolled"`` the exact derivative of the one iteration. ``converged`` is
-True for every finite step (there is no iteration to converge).
+ones, with no line search: two evaluations of the model and its Jacobian per step where
+Newton takes three to five. Its ``"implicit"`` linearisation is the Newton solver's, taken
+at the point it returns (exact where that point solves eq. 2.16; :attr:`ThetaInfo.residual`
+says how far it is from that), ``"unrolled"`` the exact derivative of the one iteration.
+``converged`` is True for every finite step (there is no iteration to converge).
+
+Program size. Newton's method (and the linearly implicit step) run as one ``while_loop``
+that evaluates the residual and its ``jacfwd`` once per trial point, the full Newton step
+and the line search's halvings alike, and the implicit derivative reuses the Jacobian of the
+point returned (:func:`_implicit_point`). The compiled program therefore holds one copy of
+the model's dynamics with its Jacobian; the second derivatives that a gradient through the
+filter needs are traced only where one is taken (:func:`_jacobian_at`).
 
 Linearisation. The thesis had to linearise explicit Euler even when it predicted with the
 implicit step (eq. 3.20/3.21). Here the derivative of the step that is actually taken is
@@ -178,13 +185,64 @@ def _residual_norm(f_t, cfg, g, y, params, x, u, t, dt):
     return jnp.linalg.norm(g)
 
 
+def _newton(f_t, cfg: ThetaConfig, params, x, u, t, dt):
+    """Newton's method with backtracking (``solver="newton"``), or its first iteration
+    (``"linear"``), as one ``while_loop`` that evaluates the residual G and its Jacobian
+    ``J = dG/dy`` once per trial point: the program holds one copy of the model and its
+    ``jacfwd``, and the Jacobian of the point returned is the last one evaluated (the implicit
+    derivative's, :func:`_implicit_point`).
+
+    Each pass evaluates (G, J) at the trial point. The first trial, x_k, is always taken; a
+    later one is taken when it lowers ||G||, or when it is the last of the halvings
+    (1, 1/2, ... of the Newton step). After a taken point the solve stops (max_iter
+    iterations, a Newton step of length <= tol, or NaN), else the next Newton step starts from
+    it. The iterates are those of :func:`_iteration`'s Newton ``advance``.
+
+    Returns ``(y, J, iterations, step norm, residual norm)``.
+    """
+    linear = cfg.solver == "linear"
+    max_iter = 1 if linear else cfg.max_iter
+    halvings = 0 if linear else cfg.line_search
+    alphas = 0.5 ** jnp.arange(halvings + 1, dtype=x.dtype)
+    f0 = _old_rhs(f_t, cfg, params, x, u, t)
+
+    def value_and_jacobian(y):
+        def G(y_):
+            g = y_ - x - dt * _blend(cfg.theta, f_t(params, y_, u, t + dt), lambda: f0)
+            return g, g
+
+        J, g = jax.jacfwd(G, has_aux=True)(y)
+        return g, J
+
+    def body(state):
+        y, g, J, g_norm, delta, delta_norm, trial, k, it, norm, _ = state
+        g_t, J_t = value_and_jacobian(trial)
+        g_t_norm = jnp.linalg.norm(g_t)
+        take = (it < 0) | (g_t_norm < g_norm) | (k == halvings)
+        pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
+        y, g, J, g_norm = pick(trial, y), pick(g_t, g), pick(J_t, J), pick(g_t_norm, g_norm)
+        it, norm = pick(it + 1, it), pick(delta_norm, norm)
+        done = take & ((it >= max_iter) | (norm <= cfg.tol) | jnp.isnan(norm))
+        step = -jnp.linalg.solve(J, g)  # the next Newton step, from the point just taken
+        delta, delta_norm = pick(step, delta), pick(jnp.linalg.norm(step), delta_norm)
+        k = jnp.where(take, 0, k + 1)
+        return (y, g, J, g_norm, delta, delta_norm, y + alphas[k] * delta, k, it, norm, done)
+
+    inf = jnp.asarray(jnp.inf, x.dtype)
+    n = x.shape[0]
+    init = (x, jnp.zeros_like(x), jnp.zeros((n, n), x.dtype), inf, jnp.zeros_like(x), inf, x,
+            jnp.asarray(0, jnp.int32), jnp.asarray(-1, jnp.int32), inf, jnp.asarray(False))
+    y, _, J, g_norm, _, _, _, _, it, norm, _ = jax.lax.while_loop(lambda s: ~s[-1], body, init)
+    return y, J, it, norm, g_norm
+
+
 def _solve_while(f_t, cfg: ThetaConfig, params, x, u, t, dt):
     """Iterate from x^0 = x_k (eq. 2.17) until converged; returns (y, iterations, norm,
     residual norm)."""
+    if cfg.solver in ("newton", "linear"):
+        y, _, it, norm, res = _newton(f_t, cfg, params, x, u, t, dt)
+        return y, it, norm, res
     advance, g0 = _start(f_t, cfg, params, x, u, t, dt)
-    if cfg.solver == "linear":  # one iteration, no loop
-        y, norm, g = advance(x, g0)
-        return y, jnp.asarray(1, jnp.int32), norm, jnp.linalg.norm(g)
 
     def cond(state):
         _, _, it, norm = state
@@ -225,11 +283,6 @@ def _solve_with_stats(f_t, cfg, params, x, u, t, dt):
     return y, jnp.stack([it.astype(y.dtype), norm, res])
 
 
-@partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def _solve_implicit(f_t, cfg, params, x, u, t, dt):
-    return _solve_with_stats(f_t, cfg, params, x, u, t, dt)
-
-
 def _jvp_nonzero(fun, primals, tangents):
     """jax.jvp of ``fun(*primals)`` over only the leaves whose tangent is not a symbolic zero
     (a Jacobian with respect to the state then never differentiates through params or u)."""
@@ -247,15 +300,48 @@ def _jvp_nonzero(fun, primals, tangents):
     return jax.jvp(restricted, [p_leaves[i] for i in idx], [t_leaves[i] for i in idx])
 
 
-def _solve_implicit_jvp(f_t, cfg, primals, tangents):
-    y, stats = _solve_implicit(f_t, cfg, *primals)
-    G = partial(_residual, f_t, cfg.theta)
-    _, dG = _jvp_nonzero(lambda *p: G(y, *p), primals, tangents)  # dG/dp . dp at fixed y
-    J = jax.jacfwd(lambda y_: G(y_, *primals))(y)  # I - theta dt df/dx (y)
-    return (y, stats), (-jnp.linalg.solve(J, dG), jnp.zeros_like(stats))
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _implicit_point(f_t, theta, y, J, params, x, u, t, dt):
+    """``y``, the solver's solution of G(y; params, x, u, t, dt) = 0 (eq. 2.16), as a function
+    of the step's arguments, differentiated by the implicit function theorem:
+    ``dy = -J^{-1} (dG/dp) dp`` with ``J = dG/dy`` at y, which the solver passes in (its last
+    Jacobian: no second ``jacfwd`` of the model in the program). ``y`` and ``J`` come in
+    without derivatives of their own."""
+    return y
 
 
-_solve_implicit.defjvp(_solve_implicit_jvp, symbolic_zeros=True)
+def _implicit_point_jvp(f_t, theta, primals, tangents):
+    y, J, *args = primals
+    darg = tangents[2:]
+    y = _implicit_point(f_t, theta, y, J, *args)  # differentiable again (second order)
+    J = _jacobian_at(f_t, theta, y, J, *args)
+    _, dG = _jvp_nonzero(lambda *p: _residual(f_t, theta, y, *p), tuple(args), tuple(darg))
+    return y, -jnp.linalg.solve(J, dG)
+
+
+_implicit_point.defjvp(_implicit_point_jvp, symbolic_zeros=True)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _jacobian_at(f_t, theta, y, J, params, x, u, t, dt):
+    """``J``, the solver's dG/dy at ``y``, as a function of y and the step's arguments: its
+    derivative (the second derivatives of the model that a gradient of the filter's
+    first-order output needs) is traced only where something differentiates it."""
+    return J
+
+
+def _jacobian_at_jvp(f_t, theta, primals, tangents):
+    y, J, *args = primals
+    dy, _, *darg = tangents
+
+    def jacobian(y_, *p):
+        return jax.jacfwd(lambda v: _residual(f_t, theta, v, *p))(y_)
+
+    _, dJ = _jvp_nonzero(jacobian, (y, *args), (dy, *darg))
+    return J, dJ
+
+
+_jacobian_at.defjvp(_jacobian_at_jvp, symbolic_zeros=True)
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0, 1))
@@ -300,9 +386,16 @@ def theta_step(
 
     if config.linearization == "unrolled":
         y, it, norm, residual = _solve_unrolled(f_t, config, params, x, u, t, dt)
-    elif config.linearization in ("implicit", "explicit"):
-        solve = _solve_implicit if config.linearization == "implicit" else _solve_explicit_tangent
-        y, stats = solve(f_t, config, params, x, u, t, dt)
+    elif config.linearization == "implicit":
+        fixed = jax.lax.stop_gradient((params, x, u, t, dt))  # the solve is not differentiated
+        if config.solver == "fixed_point":
+            y, it, norm, residual = _solve_while(f_t, config, *fixed)
+            J = jax.jacfwd(lambda v: _residual(f_t, config.theta, v, *fixed))(y)
+        else:
+            y, J, it, norm, residual = _newton(f_t, config, *fixed)
+        y = _implicit_point(f_t, config.theta, y, J, params, x, u, t, dt)
+    elif config.linearization == "explicit":
+        y, stats = _solve_explicit_tangent(f_t, config, params, x, u, t, dt)
         stats = jax.lax.stop_gradient(stats)
         it, norm, residual = stats[0].astype(jnp.int32), stats[1], stats[2]
     else:

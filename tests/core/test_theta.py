@@ -148,3 +148,73 @@ def test_linearly_implicit_step_and_its_derivatives(theta):
     np.testing.assert_allclose(jx, fd_x, rtol=5e-2, atol=1e-3)  # close to the step's own
     gx = jax.grad(lambda x_: step(p, x_, u, "implicit")[0])(x)  # reverse mode agrees
     np.testing.assert_allclose(gx, jx[0], rtol=1e-12)
+
+
+def sharp_rhs(p, x, u, t):
+    """A contact-like law switching within 1/40 of a unit: plain Newton cycles on it."""
+    return jnp.stack([-p * jnp.arctan(40.0 * (x[0] - u)) + x[1], -x[0]])
+
+
+SHARP = (jnp.asarray(200.0), jnp.array([0.6, 0.1]), jnp.asarray(0.0))
+
+
+def test_newton_with_backtracking_converges_where_plain_newton_cycles():
+    p, x, u = SHARP
+    cfg = ThetaConfig(theta=1.0, tol=1e-13, max_iter=40)
+    y, info = theta_step(sharp_rhs, p, x, u, 0.0, 0.05, cfg)
+    assert bool(info.converged) and float(info.residual) < 1e-15
+    _, plain = theta_step(sharp_rhs, p, x, u, 0.0, 0.05, cfg._replace(line_search=0))
+    assert not bool(plain.converged) and int(plain.iterations) == 40
+    # the one-loop solver takes the iterates of the plain iteration (``unrolled`` runs it):
+    # the same point, iteration count, step and residual
+    for c in (cfg, cfg._replace(line_search=0)):
+        y1, i1 = theta_step(sharp_rhs, p, x, u, 0.0, 0.05, c)
+        y2, i2 = theta_step(sharp_rhs, p, x, u, 0.0, 0.05, c._replace(linearization="unrolled"))
+        np.testing.assert_allclose(y1, y2, rtol=1e-13, atol=1e-15)
+        assert int(i1.iterations) == int(i2.iterations)
+        np.testing.assert_allclose([i1.step_norm, i1.residual], [i2.step_norm, i2.residual],
+                                   rtol=1e-6, atol=1e-15)
+
+
+@pytest.mark.parametrize("theta", [0.5, 1.0])
+def test_second_derivatives_of_the_implicit_step_match_finite_differences(theta):
+    """The filter's gradient differentiates A = dy/dx again: the derivative of the solver's
+    reused Jacobian (``_jacobian_at``) in forward and reverse mode, against central
+    differences of the first derivative."""
+    cfg = ThetaConfig(theta=theta, tol=1e-14, max_iter=50)
+    p, x, u = SHARP
+    x = jnp.array([0.03, 0.1])  # near the switch, where the curvature is large
+
+    def A(p, x, u):
+        return jax.jacfwd(lambda x_: theta_step(sharp_rhs, p, x_, u, 0.0, 0.002, cfg)[0])(x)
+
+    eps = 1e-6
+    fd_p = (A(p + eps, x, u) - A(p - eps, x, u)) / (2 * eps)
+    fd_x = np.stack([(A(p, x + eps * e, u) - A(p, x - eps * e, u)) / (2 * eps)
+                     for e in jnp.eye(2)], axis=-1)
+    dp, dx = jax.jacfwd(A, argnums=(0, 1))(p, x, u)
+    np.testing.assert_allclose(dp, fd_p, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(dx, fd_x, rtol=1e-6, atol=1e-8)
+    assert np.max(np.abs(dx)) > 1e-2  # a real second derivative, not zero
+    w = jnp.array([[1.0, -2.0], [0.5, 3.0]])
+    gp, gx = jax.grad(lambda p_, x_: jnp.sum(w * A(p_, x_, u)), argnums=(0, 1))(p, x)
+    np.testing.assert_allclose(gp, np.sum(np.asarray(w) * fd_p), rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(gx, np.einsum("ij,ijk->k", w, fd_x), rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("solver", ["newton", "linear"])
+def test_the_step_and_its_jacobian_trace_the_model_twice(solver):
+    """What keeps the filter's program small: Newton's loop evaluates the model with its
+    Jacobian at one call site, and the implicit derivative reuses that Jacobian (the
+    previous solver traced the model five times: the first residual, the loop's jacfwd and
+    residual, the line search, and the derivative's own jacfwd)."""
+    calls = []
+
+    def counted(p, x, u, t):
+        calls.append(1)
+        return sharp_rhs(p, x, u, t)
+
+    p, x, u = SHARP
+    cfg = ThetaConfig(theta=1.0, solver=solver)
+    jax.make_jaxpr(jax.jacfwd(lambda x_: theta_step(counted, p, x_, u, 0.0, 0.01, cfg)[0]))(x)
+    assert len(calls) == 2  # the loop's (G, jacfwd G), and dG/dp at the solution
