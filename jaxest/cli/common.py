@@ -74,7 +74,7 @@ class SolverChoice(str, Enum):
 
 SOLVER_HELP = ("Solver of the implicit step: newton (iterated to convergence, with a line "
                "search; both estimators' default) or linear (one Newton iteration, the "
-               "linearly implicit method: compiles and runs 1.5-1.8x faster, the same "
+               "linearly implicit method: runs up to 1.4x faster, the same "
                "estimates on flat ground, worse horizontal velocity on uneven ground; README, "
                "'Compile time and the linearly implicit solver').")
 

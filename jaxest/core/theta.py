@@ -18,18 +18,20 @@ implicit, or Rosenbrock, Euler method): exactly one Newton iteration from x_k,
     x_{k+1} = x_k + (I - theta dt J(x_k))^{-1} dt f_t(x_k),   J = df/dx,
 
 as stable as the implicit step on stiff linear(ised) dynamics and equal to it on linear
-ones, with no line search: two evaluations of the model and its Jacobian per step where
-Newton takes three to five. Its ``"implicit"`` linearisation is the Newton solver's, taken
-at the point it returns (exact where that point solves eq. 2.16; :attr:`ThetaInfo.residual`
-says how far it is from that), ``"unrolled"`` the exact derivative of the one iteration.
+ones, with no loop and no line search: two evaluations of the model and its Jacobian per
+step where Newton takes three to five. Its ``"implicit"`` linearisation is the Newton
+solver's, taken at the point it returns (exact where that point solves eq. 2.16;
+:attr:`ThetaInfo.residual` says how far it is from that), ``"unrolled"`` the exact
+derivative of the one iteration.
 ``converged`` is True for every finite step (there is no iteration to converge).
 
-Program size. Newton's method (and the linearly implicit step) run as one ``while_loop``
-that evaluates the residual and its ``jacfwd`` once per trial point, the full Newton step
-and the line search's halvings alike, and the implicit derivative reuses the Jacobian of the
-point returned (:func:`_implicit_point`). The compiled program therefore holds one copy of
-the model's dynamics with its Jacobian; the second derivatives that a gradient through the
-filter needs are traced only where one is taken (:func:`_jacobian_at`).
+Program size. Newton's method runs as one ``while_loop`` that evaluates the residual and
+its ``jacfwd`` once per trial point, the full Newton step and the line search's halvings
+alike, and the implicit derivative reuses the Jacobian of the point returned
+(:func:`_implicit_point`). The compiled program therefore holds one copy of the model's
+dynamics with its Jacobian (two for the unrolled linearly implicit step); the second
+derivatives that a gradient through the filter needs are traced only where one is taken
+(:func:`_jacobian_at`).
 
 Linearisation. The thesis had to linearise explicit Euler even when it predicted with the
 implicit step (eq. 3.20/3.21). Here the derivative of the step that is actually taken is
@@ -186,11 +188,11 @@ def _residual_norm(f_t, cfg, g, y, params, x, u, t, dt):
 
 
 def _newton(f_t, cfg: ThetaConfig, params, x, u, t, dt):
-    """Newton's method with backtracking (``solver="newton"``), or its first iteration
-    (``"linear"``), as one ``while_loop`` that evaluates the residual G and its Jacobian
-    ``J = dG/dy`` once per trial point: the program holds one copy of the model and its
-    ``jacfwd``, and the Jacobian of the point returned is the last one evaluated (the implicit
-    derivative's, :func:`_implicit_point`).
+    """Newton's method with backtracking (``solver="newton"``) as one ``while_loop`` that
+    evaluates the residual G and its Jacobian ``J = dG/dy`` once per trial point: the program
+    holds one copy of the model and its ``jacfwd``, and the Jacobian of the point returned is
+    the last one evaluated (the implicit derivative's, :func:`_implicit_point`). For
+    ``"linear"``, its first iteration, unrolled (two evaluations, no loop).
 
     Each pass evaluates (G, J) at the trial point. The first trial, x_k, is always taken; a
     later one is taken when it lowers ||G||, or when it is the last of the halvings
@@ -200,10 +202,6 @@ def _newton(f_t, cfg: ThetaConfig, params, x, u, t, dt):
 
     Returns ``(y, J, iterations, step norm, residual norm)``.
     """
-    linear = cfg.solver == "linear"
-    max_iter = 1 if linear else cfg.max_iter
-    halvings = 0 if linear else cfg.line_search
-    alphas = 0.5 ** jnp.arange(halvings + 1, dtype=x.dtype)
     f0 = _old_rhs(f_t, cfg, params, x, u, t)
 
     def value_and_jacobian(y):
@@ -214,6 +212,16 @@ def _newton(f_t, cfg: ThetaConfig, params, x, u, t, dt):
         J, g = jax.jacfwd(G, has_aux=True)(y)
         return g, J
 
+    if cfg.solver == "linear":  # two passes, unrolled: no loop to run
+        g, J = value_and_jacobian(x)
+        delta = -jnp.linalg.solve(J, g)
+        y = x + delta
+        g, J = value_and_jacobian(y)
+        return y, J, jnp.asarray(1, jnp.int32), jnp.linalg.norm(delta), jnp.linalg.norm(g)
+
+    halvings = cfg.line_search
+    alphas = 0.5 ** jnp.arange(halvings + 1, dtype=x.dtype)
+
     def body(state):
         y, g, J, g_norm, delta, delta_norm, trial, k, it, norm, _ = state
         g_t, J_t = value_and_jacobian(trial)
@@ -222,7 +230,7 @@ def _newton(f_t, cfg: ThetaConfig, params, x, u, t, dt):
         pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
         y, g, J, g_norm = pick(trial, y), pick(g_t, g), pick(J_t, J), pick(g_t_norm, g_norm)
         it, norm = pick(it + 1, it), pick(delta_norm, norm)
-        done = take & ((it >= max_iter) | (norm <= cfg.tol) | jnp.isnan(norm))
+        done = take & ((it >= cfg.max_iter) | (norm <= cfg.tol) | jnp.isnan(norm))
         step = -jnp.linalg.solve(J, g)  # the next Newton step, from the point just taken
         delta, delta_norm = pick(step, delta), pick(jnp.linalg.norm(step), delta_norm)
         k = jnp.where(take, 0, k + 1)

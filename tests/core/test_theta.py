@@ -202,12 +202,13 @@ def test_second_derivatives_of_the_implicit_step_match_finite_differences(theta)
     np.testing.assert_allclose(gx, np.einsum("ij,ijk->k", w, fd_x), rtol=1e-6, atol=1e-8)
 
 
-@pytest.mark.parametrize("solver", ["newton", "linear"])
-def test_the_step_and_its_jacobian_trace_the_model_twice(solver):
+@pytest.mark.parametrize("solver,traced", [("newton", 2), ("linear", 3)])
+def test_the_step_and_its_jacobian_trace_the_model_once_per_call_site(solver, traced):
     """What keeps the filter's program small: Newton's loop evaluates the model with its
     Jacobian at one call site, and the implicit derivative reuses that Jacobian (the
     previous solver traced the model five times: the first residual, the loop's jacfwd and
-    residual, the line search, and the derivative's own jacfwd)."""
+    residual, the line search, and the derivative's own jacfwd); the unrolled linearly
+    implicit step evaluates it at x_k and at the point it returns."""
     calls = []
 
     def counted(p, x, u, t):
@@ -217,4 +218,4 @@ def test_the_step_and_its_jacobian_trace_the_model_twice(solver):
     p, x, u = SHARP
     cfg = ThetaConfig(theta=1.0, solver=solver)
     jax.make_jaxpr(jax.jacfwd(lambda x_: theta_step(counted, p, x_, u, 0.0, 0.01, cfg)[0]))(x)
-    assert len(calls) == 2  # the loop's (G, jacfwd G), and dG/dp at the solution
+    assert len(calls) == traced  # (G, jacfwd G) per evaluation, and dG/dp at the solution

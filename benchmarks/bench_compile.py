@@ -1,0 +1,137 @@
+"""Compile time of the programs a user waits for, taken apart: trace, lower, XLA compile.
+
+    python benchmarks/bench_compile.py [--only filter,thesis,linear,simulator] [--out FILE]
+
+Builds each program as the commands build it, with no cache (``JAXEST_CACHE_DIR`` plays no
+part: ``jax.jit(...).trace``, ``.lower`` and ``.compile`` are called directly), and reports
+per program the seconds of each phase, the size of its StableHLO module, and the median of
+5 runs after compilation:
+
+- ``filter``: the default estimator's filter chunk of 2048 steps for one log (what
+  ``jaxest filter`` compiles; ``pipeline._filter_chunk``);
+- ``thesis``: the same for ``--estimator thesis``;
+- ``linear``: the default estimator with ``--solver linear``;
+- ``simulator``: the simulator's 6 s walk (``jaxest simulate`` and ``jaxest demo``).
+
+Each program is compiled in a fresh process, so one's tracing caches do not shorten the next
+one's. Writes ``benchmarks/results/compile-cpu2.json`` by default. Compare two versions of
+the code by running this file from each checkout on the same idle machine, one after the
+other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PROGRAMS = ("filter", "thesis", "linear", "simulator")
+
+
+def _filter_program(name: str):
+    import numpy as np
+
+    from jaxest import pipeline, schema
+    from jaxest.biped import estimator as E
+    from jaxest.biped import params as bparams
+
+    config = E.EstimatorConfig.thesis() if name == "thesis" else E.EstimatorConfig()
+    if name == "linear":
+        config = dataclasses.replace(config, theta=config.theta._replace(solver="linear"))
+    T = 2
+    plan = {k: np.zeros((T,) + shape, bool if k == "switch" else float)
+            for k, shape in schema.plan_shapes().items()}
+    imu = {"orientation": np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)),
+           "angular_velocity": np.zeros((T, 3)), "linear_acceleration": np.zeros((T, 3))}
+    steps = E.prepare_steps(plan, imu, np.ones(T, bool), np.arange(T) * 0.002,
+                            np.full(T, 0.002), config)
+    params = E.default_params("SIM", config, bparams.BipedParams(bparams.LOLA,
+                                                                 bparams.CONTACT))
+    batch, params_b, belief = pipeline._stack_batch([steps], [params], 2048)
+    args = (params_b, pipeline.noise_for("SIM", config), belief, batch)
+    return functools.partial(pipeline._filter_chunk, pipeline._model(config)), args
+
+
+def _simulator_program():
+    import jax
+
+    from jaxest.sim import simulate as S
+
+    gait, dist = S.scenario("walk")
+    args = (jax.random.PRNGKey(0), gait, dist, S.SensorParams())
+    return functools.partial(S.simulate, T=3000, dt=0.002, substeps=4), args
+
+
+def profile(name: str) -> dict:
+    """Trace, lower, compile and run program ``name`` once in this process."""
+    import jax
+    import numpy as np
+
+    import jaxest  # noqa: F401  (float64)
+
+    fn, args = _simulator_program() if name == "simulator" else _filter_program(name)
+    jitted = jax.jit(fn)
+    t0 = time.perf_counter()
+    traced = jitted.trace(*args)
+    t1 = time.perf_counter()
+    lowered = traced.lower()
+    t2 = time.perf_counter()
+    lines = lowered.as_text().count("\n")
+    t3 = time.perf_counter()
+    compiled = lowered.compile()
+    t4 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))  # the first run also warms up the executable
+    runs = []
+    for _ in range(5):
+        t5 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t5)
+    return {"program": name, "trace_s": t1 - t0, "lower_s": t2 - t1, "compile_s": t4 - t3,
+            "stablehlo_lines": lines, "run_s": float(np.median(runs))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--only", default=",".join(PROGRAMS),
+                    help="comma-separated programs: " + ", ".join(PROGRAMS))
+    ap.add_argument("--out", type=Path,
+                    default=Path(__file__).parent / "results" / "compile-cpu2.json")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        print(json.dumps(profile(a.child)))
+        return 0
+    names = [n for n in a.only.split(",") if n]
+    unknown = set(names) - set(PROGRAMS)
+    if unknown:
+        ap.error(f"unknown programs {sorted(unknown)}; choose from {', '.join(PROGRAMS)}")
+    rows = []
+    print("| program | trace [s] | lower [s] | XLA compile [s] | StableHLO lines | run [s] |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    for name in names:
+        out = subprocess.run([sys.executable, __file__, "--child", name], check=True,
+                             capture_output=True, text=True).stdout
+        row = json.loads(out.strip().splitlines()[-1])
+        rows.append(row)
+        print(f"| {name} | {row['trace_s']:.2f} | {row['lower_s']:.2f} | "
+              f"{row['compile_s']:.2f} | {row['stablehlo_lines']:,} | {row['run_s']:.3f} |",
+              flush=True)
+    import jax
+
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps({"machine": platform.processor() or platform.machine(),
+                                 "cpus": os.cpu_count(),
+                                 "jax": jax.__version__, "programs": rows}, indent=1) + "\n")
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
