@@ -22,8 +22,8 @@ ones, with no loop and no line search: two evaluations of the model and its Jaco
 step where Newton takes three to five. Its ``"implicit"`` linearisation is the Newton
 solver's, taken at the point it returns (exact where that point solves eq. 2.16;
 :attr:`ThetaInfo.residual` says how far it is from that), ``"unrolled"`` the exact
-derivative of the one iteration.
-``converged`` is True for every finite step (there is no iteration to converge).
+derivative of the one iteration. ``converged`` is True for every finite step (there is no
+iteration to converge).
 
 Program size. Newton's method runs as one ``while_loop`` that evaluates the residual and
 its ``jacfwd`` once per trial point, the full Newton step and the line search's halvings
