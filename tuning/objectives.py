@@ -203,7 +203,11 @@ def _batch_scan(problem: Problem, theta: Theta, batch: Batch, per_step, extra,
     noise, params, init = _tuned(problem, theta, batch)
     run = lambda p, i, s, e: scan_filter(problem.model, p, noise, i, s, per_step, e,  # noqa
                                          remat_chunk, context)
-    return jax.vmap(run)(params, init, batch.steps, extra)
+    args = (params, init, batch.steps, extra)
+    if batch.steps.z.shape[0] == 1:  # one log: the same scan without vmap, half the tracing
+        out = run(*jax.tree_util.tree_map(lambda a: a[0], args))
+        return jax.tree_util.tree_map(lambda a: a[None], out)
+    return jax.vmap(run)(*args)
 
 
 # --------------------------------------------------------------------------- (1) NLL

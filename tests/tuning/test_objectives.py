@@ -45,6 +45,21 @@ def test_likelihood_is_the_filters_and_its_gradient_matches_finite_differences()
     assert checked == 4 and max(abs(float(g.max())) for g in g_leaves) > 1e-3
 
 
+def test_a_batch_of_one_log_gives_the_batched_objective_and_gradient():
+    """A batch of one log is filtered without vmap (half the tracing): the same likelihood
+    and gradient as that log batched twice (the objective is per observed component)."""
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(5), n=2, m=2, p=1)
+    noise = noise._replace(Q=jnp.diag(jnp.diag(noise.Q)), R=jnp.diag(jnp.diag(noise.R)))
+    log = ex.simulate_linear(jax.random.PRNGKey(6), params, noise, prior, 150)[0]
+    param = parameterization(Noise(noise.Q * 3.0, noise.R / 2.0))
+    obj = jax.jit(jax.value_and_grad(nll_objective(Problem(ex.LINEAR_MODEL, param))))
+    one = obj(param.init(), make_batch([log], params, init=prior))
+    two = obj(param.init(), make_batch([log, log], params, init=prior))
+    for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(two)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    assert max(float(jnp.max(jnp.abs(g))) for g in jax.tree_util.tree_leaves(one[1])) > 1e-3
+
+
 def test_score_mask_scores_only_its_steps_while_the_filter_uses_every_step():
     """A held sensor: each sample is re-used at the next two steps. With the score mask of the
     new-sample steps, the likelihood is the sum of those steps' log-densities from the same
