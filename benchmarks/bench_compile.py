@@ -36,26 +36,13 @@ PROGRAMS = ("filter", "thesis", "linear", "simulator")
 
 
 def _filter_program(name: str):
-    import numpy as np
-
-    from jaxest import pipeline, schema
+    from jaxest import pipeline
     from jaxest.biped import estimator as E
-    from jaxest.biped import params as bparams
 
     config = E.EstimatorConfig.thesis() if name == "thesis" else E.EstimatorConfig()
     if name == "linear":
         config = dataclasses.replace(config, theta=config.theta._replace(solver="linear"))
-    T = 2
-    plan = {k: np.zeros((T,) + shape, bool if k == "switch" else float)
-            for k, shape in schema.plan_shapes().items()}
-    imu = {"orientation": np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)),
-           "angular_velocity": np.zeros((T, 3)), "linear_acceleration": np.zeros((T, 3))}
-    steps = E.prepare_steps(plan, imu, np.ones(T, bool), np.arange(T) * 0.002,
-                            np.full(T, 0.002), config)
-    params = E.default_params("SIM", config, bparams.BipedParams(bparams.LOLA,
-                                                                 bparams.CONTACT))
-    batch, params_b, belief = pipeline._stack_batch([steps], [params], 2048)
-    args = (params_b, pipeline.noise_for("SIM", config), belief, batch)
+    args = pipeline.chunk_arguments(config)  # what compile_estimator compiles
     return functools.partial(pipeline._filter_chunk, pipeline._model(config)), args
 
 

@@ -244,12 +244,11 @@ def _stack_batch(steps_list, params_list, length: int):
     return batch, params, _batch_prior(params, batch)
 
 
-def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 2048,
-                      source: str = "SIM") -> None:
-    """Compile what :func:`estimate_steps` runs for a batch of ``n_logs`` logs (filtering
-    only), without running it: e.g. in a thread while the logs are still being simulated or
-    read, so that compilation and that work overlap. The compiled programs land in JAX's
-    cache, which the later :func:`estimate_steps` call with the same batch size hits."""
+def chunk_arguments(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 2048,
+                    source: str = "SIM") -> tuple:
+    """Arguments ``(params, noise, belief, steps)`` of the filter's chunk program for a batch
+    of ``n_logs`` logs, from a dummy log: the shapes and types :func:`estimate_steps` passes
+    (its values do not matter to a compilation)."""
     T = 2  # any length: estimate_steps pads every log to whole chunks
     plan = {k: np.zeros((T,) + shape, bool if k == "switch" else float)
             for k, shape in schema.plan_shapes().items()}
@@ -264,7 +263,16 @@ def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int 
     params = E.default_params(source, config, bparams.BipedParams(
         bparams.LOLA, bparams.CONTACT))
     batch, params_b, belief = _stack_batch([steps] * n_logs, [params] * n_logs, chunk)
-    args = (params_b, noise_for(source, config), belief, batch)
+    return params_b, noise_for(source, config), belief, batch
+
+
+def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 2048,
+                      source: str = "SIM") -> None:
+    """Compile what :func:`estimate_steps` runs for a batch of ``n_logs`` logs (filtering
+    only), without running it: e.g. in a thread while the logs are still being simulated or
+    read, so that compilation and that work overlap. The compiled programs land in JAX's
+    cache, which the later :func:`estimate_steps` call with the same batch size hits."""
+    args = chunk_arguments(config, n_logs, chunk=chunk, source=source)
     _chunk_program(config, args).lower(*args).compile()
 
 
