@@ -21,6 +21,7 @@ the demo, ``studies.tuning_study`` and ``benchmarks/bench_robustness.py`` report
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -92,11 +93,17 @@ def plan_odometry(log: io.Log) -> np.ndarray:
     return out
 
 
+_REFERENCE_CONFIG = dataclasses.replace(E.EstimatorConfig(), imu_notch=None)
+"""The raw IMU's inclinations and rates (no notch) as the default estimator's inputs: the
+same compiled input program (:class:`~jaxest.biped.steps.StepsLayout`), so that a
+``jaxest filter`` of a log with truth compiles it once."""
+
+
 def reference(log: io.Log) -> Reference:
     """The trivial reference of a log (see the module docstring)."""
     steps = E.prepare_steps(
         log.plan(), log.imu(), log.imu_mask, log.t, log.dt,
-        E.EstimatorConfig.thesis(), g=float(log.robot.get("g", 9.81)))
+        _REFERENCE_CONFIG, g=float(log.robot.get("g", 9.81)))
     phi, dphi = np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi)
     T = int(np.asarray(log.t).shape[0])
     odo = plan_odometry(log)

@@ -177,10 +177,10 @@ def _lean(result, steps, gamma):
     )
 
 
-@functools.partial(jax.jit, static_argnums=(4,))
 def _batch_health(cov_flags, nis, dof, valid, config: H.HealthConfig):
-    """Whole-log health of a batch: cov_flags, nis, dof, valid (B, T) -> (flags (B, T),
-    nis_ratio (B, T), HealthSummary with (B,) leaves)."""
+    """Whole-log health of a batch: cov_flags, nis, dof, valid (B, T) numpy arrays ->
+    (flags (B, T), nis_ratio (B, T), HealthSummary with (B,) leaves), in numpy on the host
+    (a compiled program of its own cost more to compile or load than it runs)."""
     nis_flags, ratio = H.nis_window(nis, dof, config)
     step = H.StepHealth(cov_flags | nis_flags, ratio)
     return step.flags, ratio, H.summarize(step, valid)
@@ -340,8 +340,7 @@ def estimate_steps(
 
     cov_flags = cols.pop()
     valid = np.arange(cov_flags.shape[1])[None, :] < np.asarray(lengths)[:, None]
-    flags, ratio, summary = jax.device_get(
-        _batch_health(cov_flags, cols[5], cols[6], valid, health_config))
+    flags, ratio, summary = _batch_health(cov_flags, cols[5], cols[6], valid, health_config)
 
     results = []
     for b in range(B):

@@ -259,6 +259,35 @@ def test_compiling_ahead_is_what_the_filter_then_runs(short_logs, stored, monkey
         np.testing.assert_array_equal(est.P_diag, plain.P_diag)
 
 
+def test_the_truth_reference_reuses_the_estimators_input_program(short_logs):
+    """The raw-IMU reference that ``jaxest filter`` prints beside the estimate of a log with
+    truth (``evaluation.reference``) prepares its inputs with the default estimator's
+    compiled program (:class:`~jaxest.biped.steps.StepsLayout`): it compiles nothing of its
+    own but the COM, and its raw inclinations equal the thesis configuration's."""
+    from jaxest import evaluation
+    from jaxest.biped import estimator as E
+
+    import jax
+
+    log = io.read_log(short_logs[0])
+    pipeline.steps_from_log(log, E.EstimatorConfig())
+    compiled = []
+    handler = logging.Handler()
+    handler.emit = lambda record: compiled.append(record.getMessage())
+    logger = logging.getLogger("jax")
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            ref = evaluation.reference(log)
+    finally:
+        logger.removeHandler(handler)
+    assert not [m for m in compiled if "XLA compilation" in m and "_steps_arrays" in m], compiled
+    raw = E.prepare_steps(log.plan(), log.imu(), log.imu_mask, log.t, log.dt,
+                          E.EstimatorConfig.thesis())
+    np.testing.assert_array_equal(ref.x[:, [0, 6]], np.asarray(raw.u.imu.phi))
+    np.testing.assert_array_equal(ref.x[:, [3, 9]], np.asarray(raw.u.imu.dphi))
+
+
 def _estimate_metadata(path) -> dict:
     from mcap.reader import make_reader
 

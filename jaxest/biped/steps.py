@@ -7,7 +7,7 @@ the sensor directly.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -139,21 +139,41 @@ def prepare_steps(
             held(ft_right), held(ft_left), rows, np.asarray(t, np.float64),
             np.broadcast_to(np.asarray(dt, np.float64), mask.shape))
     T = mask.shape[0]
+    layout = StepsLayout.of(config)
     if T == 0:
-        return _steps_arrays(config, float(g), *host)
-    # One program per (config, padded length): lengths are rounded up to whole blocks, the
+        return _steps_arrays(layout, float(g), *host)
+    # One program per (layout, padded length): lengths are rounded up to whole blocks, the
     # padding repeats the last step and is cut off again on the host.
     T_pad = -(-T // _PREPARE_BLOCK) * _PREPARE_BLOCK
     padded = jax.tree_util.tree_map(
         lambda a: np.pad(a, [(0, T_pad - T)] + [(0, 0)] * (a.ndim - 1), mode="edge"), host)
-    steps = jax.device_get(_prepare_program(config, float(g), *padded))
+    steps = jax.device_get(_prepare_program(layout, float(g), *padded))
     return jax.device_put(jax.tree_util.tree_map(lambda a: a[:T], steps))
 
 
 _PREPARE_BLOCK = 1024
 
 
-def _steps_arrays(config: EstimatorConfig, g: float, plan: dict, cur: imu_mod.ImuSample,
+class StepsLayout(NamedTuple):
+    """The fields of an :class:`EstimatorConfig` that :func:`_steps_arrays` reads: its static
+    key, so that configurations that differ elsewhere (the notches and the IMU mode, applied
+    on the host; the transition's settings) share one compiled program. The raw-IMU
+    reference of :mod:`jaxest.evaluation` shares the default estimator's this way."""
+
+    imu_approximation: Literal["full", "thesis"]
+    meas: Literal["FULL", "ACC", "IMU"]
+    terrain: bool
+    swing_height: float
+    n: int
+    m: int
+
+    @classmethod
+    def of(cls, config: EstimatorConfig) -> "StepsLayout":
+        return cls(config.imu_approximation, config.meas, config.terrain,
+                   float(config.swing_height), config.n, config.m)
+
+
+def _steps_arrays(config: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSample,
                   prev: imu_mod.ImuSample, right: dict | None, left: dict | None,
                   rows: Array, t: Array, dt: Array) -> Steps:
     """The array part of :func:`prepare_steps`, one traceable function of the host's

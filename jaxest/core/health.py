@@ -137,6 +137,12 @@ def belief_is_healthy(belief: Gaussian) -> Array:
     return covariance_flags(belief.mean, belief.cov) == 0
 
 
+def _namespace(*arrays):
+    """numpy where every argument is a numpy array (or scalar), else jax.numpy."""
+    return np if all(isinstance(a, (np.ndarray, np.generic, int, float, bool)) for a in arrays) \
+        else jnp
+
+
 def nis_window(
     nis: Array, dof: Array, config: HealthConfig = HealthConfig()
 ) -> tuple[Array, Array]:
@@ -145,26 +151,28 @@ def nis_window(
     nis (..., T) NIS per step (0 where nothing was observed), dof (..., T) its degrees of
     freedom. Returns ``(flags (..., T) int32, ratio (..., T))``. Causal: step k looks at
     steps k - window + 1 .. k only, so padding at the end of a log changes nothing before it.
+    numpy arrays in, numpy out (on the host, no compiled program); jax arrays in, jax out.
     """
-    nis = jnp.asarray(nis)
-    dof = jnp.asarray(dof, nis.dtype)
-    bad = (dof > 0) & ~jnp.isfinite(nis)
-    good = jnp.where(bad | (dof <= 0), 0.0, nis)
+    xp = _namespace(nis, dof)
+    nis = xp.asarray(nis)
+    dof = xp.asarray(dof, nis.dtype)
+    bad = (dof > 0) & ~xp.isfinite(nis)
+    good = xp.where(bad | (dof <= 0), 0.0, nis)
     W = int(config.window)
 
     def windowed(x):  # sum over the last W steps: c[k] - c[k - W] (c[j < 0] = 0)
-        c = jnp.cumsum(x, axis=-1)
+        c = xp.cumsum(x, axis=-1)
         T = x.shape[-1]
         if T <= W:
             return c
-        lagged = jnp.concatenate([jnp.zeros(x.shape[:-1] + (W,), x.dtype), c[..., : T - W]], -1)
+        lagged = xp.concatenate([xp.zeros(x.shape[:-1] + (W,), x.dtype), c[..., : T - W]], -1)
         return c - lagged
 
-    s_nis, s_dof = windowed(good), windowed(jnp.where(bad, 0.0, dof))
+    s_nis, s_dof = windowed(good), windowed(xp.where(bad, 0.0, dof))
     filled = s_dof >= config.min_dof
-    ratio = jnp.where(filled, s_nis / jnp.where(filled, s_dof, 1.0), jnp.nan)
+    ratio = xp.where(filled, s_nis / xp.where(filled, s_dof, 1.0), np.nan)
     high = filled & (s_nis > config.nis_factor * s_dof)
-    return jnp.where(high | bad, NIS_HIGH, 0).astype(jnp.int32), ratio
+    return xp.where(high | bad, NIS_HIGH, 0).astype(np.int32), ratio
 
 
 def step_health(
@@ -184,25 +192,26 @@ def filter_health(result: FilterResult, config: HealthConfig = HealthConfig()) -
 
 def summarize(health: StepHealth, valid: Array | None = None) -> HealthSummary:
     """Per-log summary of per-step health along the last axis; ``valid`` (..., T) bool masks
-    out padded steps (default: all valid)."""
-    flags = health.flags
+    out padded steps (default: all valid). numpy arrays in, numpy out; jax arrays in, jax out."""
+    xp = _namespace(health.flags, health.nis_ratio, *(() if valid is None else (valid,)))
+    flags = xp.asarray(health.flags)
     T = flags.shape[-1]
-    valid = jnp.ones(flags.shape, bool) if valid is None else jnp.asarray(valid, bool)
-    flags = jnp.where(valid, flags, 0)
-    each = jnp.stack([(flags & f) != 0 for f in FLAGS], axis=-2)  # (..., 3, T)
-    steps = jnp.arange(T)
-    first = jnp.min(jnp.where(each, steps, T), axis=-1)
-    last_valid = jnp.max(jnp.where(valid, steps, -1), axis=-1)
-    final = jnp.take_along_axis(flags, jnp.maximum(last_valid, 0)[..., None], axis=-1)[..., 0]
-    ratio = jnp.where(valid, health.nis_ratio, jnp.nan)
-    any_ratio = jnp.any(jnp.isfinite(ratio), axis=-1)
-    max_ratio = jnp.where(any_ratio, jnp.nanmax(jnp.where(any_ratio[..., None], ratio, 0.0),
-                                                 axis=-1), jnp.nan)
+    valid = xp.ones(flags.shape, bool) if valid is None else xp.asarray(valid, bool)
+    flags = xp.where(valid, flags, 0)
+    each = xp.stack([(flags & f) != 0 for f in FLAGS], axis=-2)  # (..., 3, T)
+    steps = xp.arange(T)
+    first = xp.min(xp.where(each, steps, T), axis=-1)
+    last_valid = xp.max(xp.where(valid, steps, -1), axis=-1)
+    final = xp.take_along_axis(flags, xp.maximum(last_valid, 0)[..., None], axis=-1)[..., 0]
+    ratio = xp.where(valid, health.nis_ratio, np.nan)
+    any_ratio = xp.any(xp.isfinite(ratio), axis=-1)
+    max_ratio = xp.where(any_ratio, xp.nanmax(xp.where(any_ratio[..., None], ratio, 0.0),
+                                                 axis=-1), np.nan)
     return HealthSummary(
-        flags=jax.lax.reduce(flags, jnp.int32(0), jax.lax.bitwise_or, (flags.ndim - 1,)),
-        final_flags=jnp.where(last_valid >= 0, final, 0).astype(jnp.int32),
-        count=jnp.sum(each, axis=-1).astype(jnp.int32),
-        first=jnp.where(first < T, first, -1).astype(jnp.int32),
+        flags=xp.bitwise_or.reduce(flags, axis=-1).astype(np.int32),
+        final_flags=xp.where(last_valid >= 0, final, 0).astype(np.int32),
+        count=xp.sum(each, axis=-1).astype(np.int32),
+        first=xp.where(first < T, first, -1).astype(np.int32),
         max_nis_ratio=max_ratio,
     )
 

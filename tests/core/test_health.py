@@ -234,3 +234,36 @@ def test_innovations_far_outside_their_covariance_are_flagged():
     assert int(bad.flags) == H.NIS_HIGH and 300 < int(bad.first[2]) < 300 + 250
     assert float(bad.max_nis_ratio) > 10.0
     assert "innovations far outside their covariance from step" in H.describe(bad)
+
+
+def test_host_and_jax_health_agree():
+    """``nis_window`` and ``summarize`` run in numpy on numpy arrays (the pipeline's host
+    side, no compiled program) and in jax on jax arrays (inside jit): the same flags and
+    ratios to rounding, for a
+    batch with NaN NIS, flagged steps, unobserved steps and padding."""
+    rng = np.random.default_rng(3)
+    B, Tn = 3, 400
+    nis = rng.chisquare(2, (B, Tn))
+    nis[1, 200:] *= 40.0  # sustained excess
+    nis[2, 50] = np.nan  # non-finite where observed
+    dof = np.full((B, Tn), 2.0)
+    dof[:, ::4] = 0.0
+    cov_flags = np.zeros((B, Tn), np.int32)
+    cov_flags[0, 300:] = H.NONFINITE
+    valid = np.arange(Tn)[None, :] < np.array([[400], [350], [120]])
+
+    def health(nis, dof, cov_flags, valid):
+        flags, ratio = H.nis_window(nis, dof)
+        step = H.StepHealth(cov_flags | flags, ratio)
+        return step.flags, ratio, H.summarize(step, valid)
+
+    host = health(nis, dof, cov_flags, valid)
+    assert isinstance(host[0], np.ndarray) and isinstance(host[2].flags, np.ndarray)
+    dev = jax.device_get(jax.jit(health)(nis, dof, cov_flags, valid))
+    for a, b in zip(jax.tree_util.tree_leaves(host), jax.tree_util.tree_leaves(dev)):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        if a.dtype.kind == "f":  # XLA's cumsum sums in another order: rounding
+            np.testing.assert_allclose(a, b, rtol=1e-13)
+        else:
+            np.testing.assert_array_equal(a, b)
+    assert host[2].flags.tolist() == [H.NONFINITE, H.NIS_HIGH, H.NIS_HIGH]
