@@ -1,7 +1,7 @@
 """Tuned versus hand-tuned: fit Q on simulated logs, judge it on other logs.
 
     python -m studies.tuning_study [--out study] [--estimator robust|thesis]
-                                   [--objectives truth,nll] [--confirm] [--fit-r truth]
+                                   [--objectives truth,nll] [--confirm] [--fit-r auto]
                                    [--no-vibration] [--imu-mode mask] [--imu-notch auto]
                                    [--meas ACC] [--train-add SCENARIO:SEED]
                                    [--model-uncertainty NAME=F,..] [--external-force]
@@ -12,8 +12,10 @@
    wrong mass, wrong contact); logs are cached as MCAP files under ``OUT/logs``.
 2. Fits, from the thesis's SIM presets (tables F.5/F.6), the estimator's diagonal Q per plane
    and multipliers on the contact stiffness and damping by Adam through the filter, and R for
-   the objectives named in ``--fit-r`` (default ``nll``). The likelihood measures noise
-   levels, so it needs R free. The truth objective's RMSE cannot tell a joint scaling of Q, R and
+   the objectives named in ``--fit-r`` (default ``auto``, ``jaxest tune``'s own choice,
+   :func:`tuning.cli.default_fit_r`: the likelihoods under the thesis's z_full/z_acc, whose
+   R the thesis set by hand; under the default estimator's IMU model R is the sensors' level
+   and stays). The truth objective's RMSE cannot tell a joint scaling of Q, R and
    P0 (the estimate does not change), so fitting R only adds freedom to overfit; it keeps the
    presets' R. Per objective:
    * ``nll``: the innovation likelihood alone (no truth: what a user does on real logs);
@@ -213,9 +215,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--objectives", default="truth,nll")
     ap.add_argument("--model-params", default="c_cont,d_cont",
                     help="model parameters fitted as multipliers too ('' for Q and R only)")
-    ap.add_argument("--fit-r", default="nll",
+    ap.add_argument("--fit-r", default="auto",
                     help="objectives (comma-separated) that fit R too; the others keep the "
-                         "presets' R")
+                         "presets' R ('' none; auto: jaxest tune's default, "
+                         "tuning.cli.default_fit_r: the likelihoods under the thesis's "
+                         "z_full/z_acc only)")
     ap.add_argument("--no-vibration", action="store_true",
                     help="simulate the IMU without structural vibration (a diagnosis run)")
     ap.add_argument("--estimator", default="robust", choices=tuple(E.ESTIMATORS),
@@ -276,7 +280,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         if not (a.reuse and path.exists()):
             fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                     [m for m in a.model_params.split(",") if m],
-                    fit_r=name in a.fit_r.split(","), model_uncertainty=uncertainty,
+                    fit_r=None if a.fit_r == "auto" else name in a.fit_r.split(","),
+                    model_uncertainty=uncertainty,
                     **est_options)
         tuned[name] = pipeline.load_params(path)
         fits[name] = tuned[name]["fitted_on"]

@@ -70,6 +70,17 @@ def state_rmse(problem: O.Problem, theta, batch: O.Batch, states) -> dict[int, f
     return {int(i): float(rmse[i]) for i in states}
 
 
+def default_fit_r(objective: str, config: E.EstimatorConfig) -> bool:
+    """Whether a fit frees R when the user does not say: only for a likelihood under the
+    thesis's pseudo-measurements (z_full, z_acc), whose R the thesis set by hand. Under the
+    IMU measurement model (the default estimator) R is the sensors' level (the presets), and
+    a likelihood of one-step innovations, which sees the accelerometer's white noise rather
+    than the slow model errors that R covers, trusted the accelerometer 100-300 times more
+    and lost on held-out logs; with R kept, it beats the presets (docs/tuning.md). The truth
+    objective keeps R too: its RMSE cannot tell a joint scaling of Q, R and P0."""
+    return objective in LIKELIHOODS and config.meas != "IMU"
+
+
 def frozen_r_mask(m: int, components: Sequence[int] | None, fit_r: bool) -> np.ndarray | None:
     """(m,) bool, True for the entries of R the fit keeps: all without ``fit_r``; else those
     outside the scored ``components`` (None: all scored, nothing frozen)."""
@@ -174,7 +185,8 @@ class TuneOptions(NamedTuple):
     :func:`tuning.objectives.estimate_aware_innovation_cov`), "truth" (RMSE relative to the
     presets' + NEES calibration, synthetic logs with /truth), "rate" (smooth, low-lag
     rotation rate). kind: "diag" or "cholesky"; share_planes: one block for V and S; fit_p0:
-    also diag(P0); fit_r: False keeps R at the presets; model_params: e.g. ("c_cont",
+    also diag(P0); fit_r: True fits R too, False keeps R at the presets, None (default):
+    :func:`default_fit_r`; model_params: e.g. ("c_cont",
     "d_cont") multipliers (:data:`tuning.biped.BIPED_MODEL_PATHS`); model_uncertainty:
     ``{name: factor}``, every training log is also filtered with that parameter scaled by
     the factor and its inverse (:func:`with_model_uncertainty`).
@@ -198,7 +210,7 @@ class TuneOptions(NamedTuple):
     kind: str = "diag"
     share_planes: bool = False
     fit_p0: bool = False
-    fit_r: bool = True
+    fit_r: bool | None = None
     model_params: Sequence[str] = ()
     model_uncertainty: Mapping[str, float] | None = None
     steps: int = 200
@@ -272,7 +284,8 @@ def tune_command(
     components = SENSOR_COMPONENTS.get(config.meas) if o.objective == "nll" else None
     if components is not None and len(components) == config.m:
         components = None  # every component: the plain likelihood
-    frozen_r = frozen_r_mask(config.m, components, o.fit_r)
+    fit_r = default_fit_r(o.objective, config) if o.fit_r is None else o.fit_r
+    frozen_r = frozen_r_mask(config.m, components, fit_r)
     try:
         param = biped_parameterization(config, noise0, base_params, kind=o.kind,
                                        share_planes=o.share_planes, fit_P0=o.fit_p0,
@@ -317,6 +330,7 @@ def tune_command(
                               "likelihood_scores": "new IMU samples" if new_only else
                               ("every step" if o.objective in LIKELIHOODS else None),
                               "model_uncertainty": dict(o.model_uncertainty or {}),
+                              "fit_r": fit_r,
                               "learning_rate": o.lr, "seed": o.seed})
     times = res.step_time
     per_step = float(np.median(times[1:])) if times.size > 1 else float(times[0])

@@ -40,15 +40,22 @@ brackets where they differ from the thesis's):
   foot swings (``swing_height``: the planned foot height of a full swing) that relaxes to the
   floor in the air (``ground_relax`` [s]), with the stance-gap rows
   (:func:`~jaxest.biped.estimator.stance_gaps`).
-* ``sole_centre`` [True]: each plane's contact points at the sole's centre line, moved by the
-  other plane's tilt (the estimator's ``_sole_centre_heights``).
-* ``pads_per_point`` [2]: the contact law's stiffness and damping are table F.2's times this.
+* ``sole``: where a plane's contact points (edges of the sole seen along the other axis) meet
+  the ground. ``"node"`` (the thesis): at the node points' height, blind to the other plane's
+  tilt; ``"centre"``: at the sole's centre line, moved by the other plane's tilt; [``"corners"``]:
+  each edge as its two corners (heel and toe, or the sole's two sides), each moved by the other
+  plane's tilt and foot angle and carrying its own contact law, summed (the estimator's
+  ``_sole_heights``).
+* ``pads_per_point`` [1]: the contact law's stiffness and damping are table F.2's times this
+  (per corner with ``sole="corners"``; ``"centre"`` was used with 2, the two corners one
+  centre point stands for).
 * ``settled_prior`` [True]: the prior's heights at the contact's static penetration.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Literal, NamedTuple
 
 import jax
@@ -91,8 +98,8 @@ class EstimatorConfig:
     terrain: bool = True
     swing_height: float = 0.005
     ground_relax: float = 0.1
-    sole_centre: bool = True
-    pads_per_point: float = 2.0
+    sole: Literal["node", "centre", "corners"] = "corners"
+    pads_per_point: float = 1.0
     settled_prior: bool = True
 
     @classmethod
@@ -101,7 +108,7 @@ class EstimatorConfig:
         step, table F.2's contact law per planar point, no notch, none of jaxest's
         extensions; with ``overrides`` (e.g. ``meas="ACC"``)."""
         base: dict[str, Any] = dict(meas="FULL", external_force=False, imu_notch=None,
-                                    switch_height=False, terrain=False, sole_centre=False,
+                                    switch_height=False, terrain=False, sole="node",
                                     pads_per_point=1.0, settled_prior=False)
         base.update(overrides)
         return cls(**base)
@@ -113,8 +120,10 @@ class EstimatorConfig:
             raise ValueError(f"meas must be 'FULL', 'ACC' or 'IMU', got {self.meas!r}")
         if self.imu_mode not in ("hold", "mask"):
             raise ValueError(f"imu_mode must be 'hold' or 'mask', got {self.imu_mode!r}")
-        if self.model == "KMS" and (self.terrain or self.sole_centre):
-            raise ValueError("terrain and sole_centre model the ground contact: they need "
+        if self.sole not in ("node", "centre", "corners"):
+            raise ValueError(f"sole must be 'node', 'centre' or 'corners', got {self.sole!r}")
+        if self.model == "KMS" and (self.terrain or self.sole != "node"):
+            raise ValueError("terrain and sole model the ground contact: they need "
                              "model='KON' (KMS is driven by the measured wrenches)")
 
     @property
@@ -171,14 +180,17 @@ def config_from_dict(d: dict) -> EstimatorConfig:
     """The configuration :func:`config_to_dict` wrote. Fields it does not name keep the value
     of its ``"estimator"``; without that key (files written before jaxest's own estimator),
     the thesis's. Older spellings are read too: ``theta`` as the theta-method parameter (with
-    ``solver``), ``imu_notch`` as the command line's ``off``/``auto``/frequencies; other
-    keys (``n``, ``m``, ``source``) are ignored."""
+    ``solver``), ``imu_notch`` as the command line's ``off``/``auto``/frequencies,
+    ``sole_centre`` (true: ``sole="centre"``, false: ``"node"``); other keys (``n``, ``m``,
+    ``source``) are ignored."""
     from jaxest.core.notch import parse_notch
 
     base = ESTIMATORS.get(d.get("estimator", "thesis"))
     if base is None:
         raise ValueError(f"unknown estimator {d['estimator']!r}; known: {', '.join(ESTIMATORS)}")
     kw = {}
+    if "sole_centre" in d and "sole" not in d:  # files written before ``sole``
+        kw["sole"] = "centre" if d["sole_centre"] else "node"
     for f in dataclasses.fields(EstimatorConfig):
         if f.name not in d:
             continue
@@ -252,10 +264,11 @@ def _block_diag(*blocks: Any) -> np.ndarray:
     return out
 
 
-@jax.jit
-def _settled_height(biped: BipedParams) -> Array:
-    """The contact's static penetration [m] with the weight on both feet (4 points)."""
-    return _contact.static_penetration(biped.robot.m * biped.robot.g / 4.0, biped.contact)
+@functools.partial(jax.jit, static_argnums=1)
+def _settled_height(biped: BipedParams, contacts: int) -> Array:
+    """The contact's static penetration [m] with the weight on both feet's ``contacts``
+    contact laws (4 points, or their 8 corners)."""
+    return _contact.static_penetration(biped.robot.m * biped.robot.g / contacts, biped.contact)
 
 
 def default_params(
@@ -288,7 +301,7 @@ def default_params(
                                                   d_cont=c.d_cont * config.pads_per_point))
     x0 = np.zeros(config.n)
     if config.settled_prior and config.model == "KON":
-        x0[[1, 7]] = _settled_height(biped)
+        x0[[1, 7]] = _settled_height(biped, 8 if config.sole == "corners" else 4)
     return EstimatorParams(
         biped=biped,
         gamma=jax.device_put(np.float64(bparams.FILTER.gamma)),

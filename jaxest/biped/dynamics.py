@@ -322,10 +322,15 @@ def contact_point_forces(
     """Contact forces I F_j at A, B, C, D of the KON model, shape (4, 3) [N], eq. D.33–D.35.
 
     V: (0, f_contT, f_contN); S: (f_contT, 0, f_contN), with g_N, dg_N, dg_T from the contact
-    points' kinematics (eq. D.34 / D.35) and the contact law of appendix C.
+    points' kinematics (eq. D.34 / D.35) and the contact law of appendix C. A ground of shape
+    (k, 4) (``u.ground``: k pads per point at their own heights, the sole's corners of the
+    default estimator) gives each pad its own law, and a point's force is their sum.
     """
     gN, dgN, dgT = kin.contact_gaps(x, u, params.robot, plane)
-    fN, fT = _contact.contact_forces(gN, dgN, dgT, params.contact, exact=exact_friction)
+    fN, fT = _contact.contact_forces(gN, dgN, jnp.broadcast_to(dgT, gN.shape), params.contact,
+                                     exact=exact_friction)
+    if fN.ndim == 2:  # ground (k, 4): k pads per point, summed
+        fN, fT = jnp.sum(fN, 0), jnp.sum(fT, 0)
     hi = kin.horizontal_index(plane)
     F = jnp.zeros((4, 3), dtype=jnp.float64)
     return F.at[:, hi].set(fT).at[:, 2].set(fN)

@@ -125,28 +125,41 @@ def _with_states(config: "EstimatorConfig", u: BipedInput, x: Array,
         g = jnp.stack([x[i], x[i], x[i + 1], x[i + 1]])
         uV = uV._replace(ground=uV.ground + g)
         uS = uS._replace(ground=uS.ground + g)
-    if config.sole_centre:
+    if config.sole != "node":
         assert params is not None  # the estimator passes its parameters
-        uV, uS = _sole_centre_heights(params.robot, x, uV, uS)
+        uV, uS = _sole_heights(params.robot, x, uV, uS, corners=config.sole == "corners")
     return uV, uS
 
 
-def _sole_centre_heights(robot, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput):
+def _sole_heights(robot, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput, *,
+                  corners: bool):
     """First-order 3-D geometry the planar models lack, applied as a ground offset (and
     rate) of each contact point. A plane's contact points stand for edges of the sole seen
-    along the other axis, whose centre lies at the sole's centre line, not at the node point:
-    (l2 - l1)/2 along x for the front view's points, (b1 - b2)/2 along y (mirrored for the
-    left foot) for the side view's; and the node points themselves lie off T's origin along
-    that axis (the plan's x for the front view, y for the side view). A tilt in the other
-    plane moves both vertically: a point at offset o along the other plane's horizontal
-    axis rises by -o sin(angle) (LOG_FORMAT.md's tilt conventions). (Weighting the offset by
-    the other plane's centre of pressure instead of the sole's centre was tried: worse.)"""
-    cx = 0.5 * (robot.l2 - robot.l1)
-    cy = 0.5 * (robot.b1 - robot.b2)  # right foot; the left foot is mirrored
+    along the other axis, and the node points themselves lie off T's origin along that axis
+    (the plan's x for the front view, y for the side view). A tilt in the other plane moves
+    them vertically: a point at offset o along the other plane's horizontal axis rises by
+    -o sin(angle) (LOG_FORMAT.md's tilt conventions).
+
+    ``corners=False``: each edge at its centre, (l2 - l1)/2 along x for the front view's
+    points, (b1 - b2)/2 along y (mirrored for the left foot) for the side view's; ground
+    offsets (4,). ``corners=True``: each edge as its two corners, at -l1 and l2 along x (the
+    heel and the toe) for the front view's, at -b2 and b1 (right foot; -b1 and b2 left) for
+    the side view's; ground offsets (2, 4), one row per corner, each with its own contact
+    law (:func:`~jaxest.biped.dynamics.contact_point_forces` sums them). Only the corners see
+    a foot rolling over its heel or toe, or standing on one side of its sole, as the 3-D
+    sole does. (Weighting the offset by the other plane's centre of pressure instead of the
+    sole's centre was tried: worse.)"""
+    if corners:
+        cx = jnp.stack([jnp.stack([-robot.l1, -robot.l1]), jnp.stack([robot.l2, robot.l2])])
+        cy = jnp.stack([jnp.stack([-robot.b2, -robot.b1]), jnp.stack([robot.b1, robot.b2])])
+    else:
+        c = 0.5 * (robot.b1 - robot.b2)  # right foot; the left foot is mirrored
+        cx = jnp.stack([0.5 * (robot.l2 - robot.l1)] * 2)
+        cy = jnp.stack([c, -c])
 
     def offsets(phi, dphi, u_other, nodes, dnodes, centre):
-        # nodes: (2,) plan positions of E, F along the other axis in T; centre: (2,) the
-        # edge's centre from the node in the foot frame; phi the other plane's tilt
+        # nodes: (2,) plan positions of E, F along the other axis in T; centre: (..., 2) the
+        # edge's centre or corners from the node in the foot frame; phi the other plane's tilt
         a = jnp.stack([phi + u_other.alpha_r, phi + u_other.alpha_l])
         da = jnp.stack([dphi + u_other.dalpha_r, dphi + u_other.dalpha_l])
         h = -nodes * jnp.sin(phi) - centre * jnp.sin(a)
@@ -154,10 +167,10 @@ def _sole_centre_heights(robot, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput
         return h, dh
 
     hV, dhV = offsets(x[6], x[9], uS, jnp.stack([uV.r_E[0], uV.r_F[0]]),
-                      jnp.stack([uV.dr_E[0], uV.dr_F[0]]), jnp.stack([cx, cx]))
+                      jnp.stack([uV.dr_E[0], uV.dr_F[0]]), cx)
     hS, dhS = offsets(x[0], x[3], uV, jnp.stack([uS.r_E[1], uS.r_F[1]]),
-                      jnp.stack([uS.dr_E[1], uS.dr_F[1]]), jnp.stack([cy, -cy]))
-    rep = lambda v: jnp.stack([v[0], v[0], v[1], v[1]])  # noqa: E731
+                      jnp.stack([uS.dr_E[1], uS.dr_F[1]]), cy)
+    rep = lambda v: jnp.stack([v[..., 0], v[..., 0], v[..., 1], v[..., 1]], -1)  # noqa: E731
     uV = uV._replace(ground=uV.ground - rep(hV), dground=uV.dground - rep(dhV))
     uS = uS._replace(ground=uS.ground - rep(hS), dground=uS.dground - rep(dhS))
     return uV, uS
@@ -281,6 +294,8 @@ def _gaps(p: EstimatorParams, x: Array, uV: dyn.PlaneInput, uS: dyn.PlaneInput) 
     gV, gS = jax.vmap(lambda xi, ui: kin.contact_gaps(xi, ui, robot, "V")[0])(
         jnp.stack([x[:6], x[6:12]]), _both_planes(robot, uV, uS))  # heights: mirror-invariant
     tau = GAP_SCALE
+    if gV.ndim == 2:  # corners: an edge's gap is its lower corner's
+        gV, gS = (-tau * jax.scipy.special.logsumexp(-g / tau, axis=0) for g in (gV, gS))
 
     def lower(a, b):
         return -tau * jnp.logaddexp(-a / tau, -b / tau)

@@ -68,9 +68,10 @@ class PlaneInput(NamedTuple):
     Disturbances (the simulator's, or the estimator's external-force extension):
         F_ext: (3,)  unplanned force at the COM, in I [N] (a push); zeros normally
         ground: (4,) ground height z_I under the contact points A, B, C, D [m] (a board);
-                     zeros for flat ground (KON only)
-        dground: (4,) its rate [m/s] (zeros for a ground at rest): the contact damper sees
-                     dg_N = dr_j,3 - dground_j
+                     zeros for flat ground (KON only); or (k, 4): the ground under each of
+                     k pads per point (the sole's corners), each with its own contact law
+        dground: (4,) or (k, 4), its rate [m/s] (zeros for a ground at rest): the contact
+                     damper sees dg_N = dr_j,3 - dground_j
     Plane data (optional, see :func:`jaxest.biped.dynamics.as_front_plane`):
         geometry: :class:`jaxest.biped.dynamics.PlaneGeometry` or None (None: the plane's
                   own, from the robot)
@@ -414,7 +415,8 @@ def contact_points(x: Array, u: PlaneInput, robot: RobotParams,
 
 def contact_gaps(x: Array, u: PlaneInput, robot: RobotParams,
                  plane: Plane) -> tuple[Array, Array, Array]:
-    """Contact inputs (g_N, dg_N, dg_T) of A, B, C, D, each (4,), eq. D.34 / D.35.
+    """Contact inputs (g_N, dg_N, dg_T) of A, B, C, D, each (4,), eq. D.34 / D.35 (g_N and
+    dg_N (k, 4) for a ground (k, 4): one row per pad).
 
     g_N = I r_j,3 - ground_j (height above the ground, z_I = 0 unless ``u.ground`` raises it),
     dg_N = I dr_j,3 - dground_j, dg_T = I dr_j,2 (V, y) or I dr_j,1 (S, x).

@@ -215,7 +215,7 @@ def tune(
     fit_p0: bool = typer.Option(False, help="Also fit the diagonal of P0."),
     kind: KindChoice = typer.Option(KindChoice.diag, help="diag (log-diagonal) or cholesky (full covariances)."),
     model_param: Optional[List[str]] = typer.Option(None, "--model-param", help="Also fit this model parameter as a multiplier (repeatable), e.g. c_cont, d_cont, m."),
-    fit_r: bool = typer.Option(True, help="Fit R too (--no-fit-r: keep the presets' R, fit Q and the rest)."),
+    fit_r: Optional[bool] = typer.Option(None, "--fit-r/--no-fit-r", help="Fit R too, or keep the presets' R and fit Q and the rest. Default: kept, except for a likelihood under the thesis's z_full/z_acc (--estimator thesis), whose R the thesis set by hand; under robust's IMU model R is the sensors' level (docs/tuning.md measures both)."),
     imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold (each IMU sample re-used at every step until the next; the likelihood scores it once) or mask (the filter uses each sample once). Recorded in the file; `jaxest filter --params` uses it."),
     external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states (ch. 5; on in robust): an unknown horizontal force at the COM as a random walk, whose Q is fitted too. Recorded in the file; `jaxest filter --params` uses it."),
     model_uncertainty: Optional[List[str]] = typer.Option(None, "--model-uncertainty", help="NAME=FACTOR (repeatable), e.g. theta_S=2: also filter every training log with that model parameter times FACTOR and times 1/FACTOR, so that the fit allows for model errors of that size (names as for --model-param)."),

@@ -50,7 +50,11 @@ def test_configurations_round_trip_and_old_files_mean_the_thesis():
     assert cfg.theta.theta == 0.0 and cfg.imu_notch is not None and cfg.n == 14
     with pytest.raises(ValueError, match="terrain"):
         E.EstimatorConfig(model="KMS")
-    assert E.EstimatorConfig(model="KMS", terrain=False, sole_centre=False).n == 14
+    assert E.EstimatorConfig(model="KMS", terrain=False, sole="node").n == 14
+    legacy = {**E.config_to_dict(E.EstimatorConfig()), "sole_centre": True,
+              "pads_per_point": 2.0}
+    del legacy["sole"]  # a tuned file of the robust estimator before the corners
+    assert E.config_from_dict(legacy) == E.EstimatorConfig(sole="centre", pads_per_point=2.0)
 
 
 def test_noise_gain_scales_the_process_noise_per_step():
@@ -97,39 +101,79 @@ def test_stance_switch_height_matches_the_simulators_exact_transform():
         assert plain[1] == 0.0 and plain[4] == 0.0  # the thesis moves neither
 
 
-def test_sole_centre_heights_match_the_rigid_foot_to_first_order():
-    """With ``sole_centre`` a plane's contact points sit where the rigid 3-D sole's edges are:
-    the front view's at the sole's centre along x, tilted by the side view's angle (and the
-    other way round), to first order in the angles (the simulator's rotation, independent of
-    the estimator's planar kinematics)."""
+@pytest.mark.parametrize("sole", ["centre", "corners"])
+def test_sole_heights_match_the_rigid_foot_to_first_order(sole):
+    """With ``sole="centre"`` a plane's contact points sit where the rigid 3-D sole's edges
+    are: the front view's at the sole's centre along x, tilted by the side view's angle (and
+    the other way round); with ``"corners"`` each point is its edge's two corners (heel and
+    toe for the front view's, the sole's two sides for the side view's), a row each. To first
+    order in the angles (the simulator's rotation, independent of the estimator's planar
+    kinematics)."""
     robot = E.default_params().biped.robot
-    cfg = E.EstimatorConfig()
+    cfg = E.EstimatorConfig(sole=sole, terrain=False, external_force=False)
     x = jnp.zeros(12).at[0].set(0.004).at[6].set(-0.006)  # phi_V, phi_S
     u = dyn.static_input(r_com=[-0.1, 0.0, 0.9], r_E=[0.0, 0.0, 0.0], r_F=[0.3, 0.25, 0.0])
     bi = E.BipedInput(V=u, S=u, switch_shift=jnp.zeros(2), switch_yaw=jnp.asarray(0.0),
                       imu=None, x_prev=jnp.zeros(12), x_pred=jnp.zeros(12),
                       swing=jnp.zeros(2))
-    params = E.default_params("SIM", dataclasses.replace(cfg, terrain=False,
-                                                         external_force=False))
-    uV, uS = E._with_states(dataclasses.replace(cfg, terrain=False, external_force=False),
-                            bi, x, params.biped)
+    params = E.default_params("SIM", cfg)
+    uV, uS = E._with_states(cfg, bi, x, params.biped)
     from jaxest.biped import kinematics as kin
 
     gV, _, _ = kin.contact_gaps(x[:6], uV, robot, "V")
     gS, _, _ = kin.contact_gaps(x[6:], uS, robot, "S")
     R = np.asarray(S.incl_rotation(jnp.asarray(0.004), jnp.asarray(-0.006), jnp.asarray(0.0)))
-    cx, cy = 0.5 * (robot.l2 - robot.l1), 0.5 * (robot.b1 - robot.b2)
 
     def height(p):  # a point given in T, in the 3-D rotation
         return float((R @ np.asarray(p, float))[2])
 
-    # front view: edges at the sole centre along x; side view: heel / toe at the centre in y
-    want_V = [height([0.0 + cx, -robot.b2, 0]), height([0.0 + cx, robot.b1, 0]),
-              height([0.3 + cx, 0.25 - robot.b1, 0]), height([0.3 + cx, 0.25 + robot.b2, 0])]
-    want_S = [height([-robot.l1, cy, 0]), height([robot.l2, cy, 0]),
-              height([0.3 - robot.l1, 0.25 - cy, 0]), height([0.3 + robot.l2, 0.25 - cy, 0])]
+    def want(cx, cyr, cyl):  # front view: edges at x = cx; side view: heel / toe at y = cy
+        return ([height([cx, -robot.b2, 0]), height([cx, robot.b1, 0]),
+                 height([0.3 + cx, 0.25 - robot.b1, 0]), height([0.3 + cx, 0.25 + robot.b2, 0])],
+                [height([-robot.l1, cyr, 0]), height([robot.l2, cyr, 0]),
+                 height([0.3 - robot.l1, 0.25 + cyl, 0]), height([0.3 + robot.l2, 0.25 + cyl, 0])])
+
+    if sole == "centre":
+        cy = 0.5 * (robot.b1 - robot.b2)
+        want_V, want_S = want(0.5 * (robot.l2 - robot.l1), cy, -cy)
+    else:  # row 0: heel corners (V), the sides at -b2 (right) and -b1 (left) (S); row 1 the others
+        (v0, s0), (v1, s1) = want(-robot.l1, -robot.b2, -robot.b1), want(robot.l2, robot.b1, robot.b2)
+        want_V, want_S = [v0, v1], [s0, s1]
+        assert gV.shape == gS.shape == (2, 4)
     np.testing.assert_allclose(gV, want_V, atol=2e-6)  # O(phi^2 x 0.4 m) = 1e-5 m * 0.1
     np.testing.assert_allclose(gS, want_S, atol=2e-6)
+
+
+def test_corners_carry_a_contact_law_each():
+    """With ``sole="corners"`` the contact force of a point is the sum of its two corners'
+    laws: level and pressed in, twice one law's force (the two corners at one height); with
+    the side view tilted so that the heels lift off, the toes' alone; and the settled prior
+    is the penetration that carries the weight on the 8 corners."""
+    from jaxest.biped import contact as C
+
+    cfg = E.EstimatorConfig(terrain=False, external_force=False)
+    params = E.default_params("SIM", cfg)
+    pen = float(params.x0[1])
+    law = lambda g: float(C.normal_force(jnp.asarray(g), jnp.asarray(0.0), params.biped.contact))  # noqa: E731
+    robot = params.biped.robot
+    np.testing.assert_allclose(8 * law(pen), robot.m * robot.g, rtol=1e-9)
+    u = dyn.static_input(r_com=[0.0, 0.0, 0.9], r_E=[0.0, -0.1, 0.0], r_F=[0.0, 0.1, 0.0])
+    bi = E.BipedInput(V=u, S=u, switch_shift=jnp.zeros(2), switch_yaw=jnp.asarray(0.0),
+                      imu=None, x_prev=jnp.zeros(12), x_pred=jnp.zeros(12),
+                      swing=jnp.zeros(2))
+    from jaxest.biped import kinematics as kin
+
+    for phi_S in (0.0, 0.02):
+        x = jnp.zeros(12).at[1].set(pen).at[7].set(pen).at[6].set(phi_S)
+        uV, uS = E._with_states(cfg, bi, x, params.biped)
+        F = np.asarray(dyn.contact_point_forces(x[:6], uV, params.biped, "V"))  # A, B, C, D
+        gV, _, _ = kin.contact_gaps(x[:6], uV, robot, "V")
+        heel, toe = [law(g) for g in gV[0]], [law(g) for g in gV[1]]
+        np.testing.assert_allclose(F[:, 2], np.add(heel, toe), rtol=1e-12)
+        if phi_S == 0.0:  # level: both corners at the point's height
+            np.testing.assert_allclose(F[:, 2], 2 * law(pen), rtol=1e-12)
+        else:  # the toes sink, the heels lift off and carry nothing
+            assert max(heel) == 0.0 and min(toe) > 2 * law(pen)
 
 
 def test_the_whole_models_jacobians_match_finite_differences():
@@ -175,9 +219,10 @@ def test_stance_gaps_count_only_a_hovering_foot():
     x = jnp.zeros(cfg.n).at[1].set(-1e-3).at[7].set(-1e-3)  # 1 mm into the ground
     assert np.all(np.asarray(E.stance_gaps(cfg, params, x, bi)) < 2e-6)
     lifted = x.at[1].set(0.02).at[7].set(0.02)  # both feet 2 cm in the air
-    # the soft minimum of two equal gaps lies GAP_SCALE ln 2 below them
+    # the soft minimum of a foot's four equal gaps (two points, two corners each) lies
+    # GAP_SCALE ln 4 below them
     np.testing.assert_allclose(E.stance_gaps(cfg, params, lifted, bi),
-                               0.02 - E.GAP_SCALE * np.log(2.0), rtol=1e-6)
+                               0.02 - E.GAP_SCALE * np.log(4.0), rtol=1e-6)
     # the right foot's ground 3 cm up: its gaps go negative, it counts as in contact
     on_board = x.at[cfg.ground_index].set(0.03)
     g = np.asarray(E.stance_gaps(cfg, params, on_board, bi))

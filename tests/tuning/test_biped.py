@@ -78,6 +78,18 @@ def test_which_entries_of_r_the_fit_keeps():
     assert fr.sum() == 8 and not fr[[0, 3, 6, 9]].any()
 
 
+def test_r_is_fitted_by_default_only_for_a_likelihood_of_the_thesis_measurements():
+    """``jaxest tune`` without ``--fit-r``/``--no-fit-r``: the default estimator's R (the
+    IMU's level) stays; the thesis's hand-set R of z_full and z_acc is fitted by the
+    likelihoods; the truth objective keeps R under either."""
+    from tuning.cli import default_fit_r
+
+    robust, thesis = E.EstimatorConfig(), E.EstimatorConfig.thesis()
+    assert not default_fit_r("nll", robust) and not default_fit_r("nll_all", robust)
+    assert default_fit_r("nll", thesis) and default_fit_r("nll", E.EstimatorConfig.thesis(meas="ACC"))
+    assert not default_fit_r("truth", thesis) and not default_fit_r("truth", robust)
+
+
 def _simulated_log(path, name: str, seed: int, duration: float) -> None:
     """Simulate a scenario with :mod:`jaxest.sim.simulate` and write it as a log with truth."""
     from jaxest.sim import simulate as S
