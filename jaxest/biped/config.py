@@ -188,7 +188,7 @@ def config_from_dict(d: dict) -> EstimatorConfig:
     base = ESTIMATORS.get(d.get("estimator", "thesis"))
     if base is None:
         raise ValueError(f"unknown estimator {d['estimator']!r}; known: {', '.join(ESTIMATORS)}")
-    kw = {}
+    kw: dict[str, Any] = {}
     if "sole_centre" in d and "sole" not in d:  # files written before ``sole``
         kw["sole"] = "centre" if d["sole_centre"] else "node"
     for f in dataclasses.fields(EstimatorConfig):

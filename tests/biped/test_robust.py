@@ -137,7 +137,8 @@ def test_sole_heights_match_the_rigid_foot_to_first_order(sole):
         cy = 0.5 * (robot.b1 - robot.b2)
         want_V, want_S = want(0.5 * (robot.l2 - robot.l1), cy, -cy)
     else:  # row 0: heel corners (V), the sides at -b2 (right) and -b1 (left) (S); row 1 the others
-        (v0, s0), (v1, s1) = want(-robot.l1, -robot.b2, -robot.b1), want(robot.l2, robot.b1, robot.b2)
+        (v0, s0) = want(-robot.l1, -robot.b2, -robot.b1)
+        (v1, s1) = want(robot.l2, robot.b1, robot.b2)
         want_V, want_S = [v0, v1], [s0, s1]
         assert gV.shape == gS.shape == (2, 4)
     np.testing.assert_allclose(gV, want_V, atol=2e-6)  # O(phi^2 x 0.4 m) = 1e-5 m * 0.1

@@ -86,7 +86,8 @@ def test_r_is_fitted_by_default_only_for_a_likelihood_of_the_thesis_measurements
 
     robust, thesis = E.EstimatorConfig(), E.EstimatorConfig.thesis()
     assert not default_fit_r("nll", robust) and not default_fit_r("nll_all", robust)
-    assert default_fit_r("nll", thesis) and default_fit_r("nll", E.EstimatorConfig.thesis(meas="ACC"))
+    assert default_fit_r("nll", thesis)
+    assert default_fit_r("nll", E.EstimatorConfig.thesis(meas="ACC"))
     assert not default_fit_r("truth", thesis) and not default_fit_r("truth", robust)
 
 
