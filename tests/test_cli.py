@@ -1,5 +1,6 @@
 """The command line end to end on the sample logs: filter, plot, evaluate, exit codes."""
 
+import contextlib
 import json
 import logging
 from pathlib import Path
@@ -216,6 +217,23 @@ def test_plot_estimate_figure_leaves_matplotlib_alone(short_logs, tmp_path):
         matplotlib.use(before)
 
 
+@contextlib.contextmanager
+def _compile_log():
+    """The messages of jax's compile log (``jax.log_compiles``) inside the block, as a list."""
+    import jax
+
+    compiled: list[str] = []
+    handler = logging.Handler()
+    handler.emit = lambda record: compiled.append(record.getMessage())  # type: ignore[method-assign]
+    logger = logging.getLogger("jax")
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield compiled
+    finally:
+        logger.removeHandler(handler)
+
+
 @pytest.mark.parametrize("stored", [False, True], ids=["jit", "stored"])
 def test_compiling_ahead_is_what_the_filter_then_runs(short_logs, stored, monkeypatch, tmp_path):
     """``compile_estimator`` (the demo runs it in a thread while it simulates) compiles
@@ -226,8 +244,6 @@ def test_compiling_ahead_is_what_the_filter_then_runs(short_logs, stored, monkey
     from jaxest.biped import estimator as E
     from jaxest.core.theta import ThetaConfig
 
-    import jax
-
     config = E.EstimatorConfig.thesis(theta=ThetaConfig(theta=0.0))  # explicit Euler: fast
     monkeypatch.setattr(cache, "_programs", tmp_path / "programs" if stored else None)
     monkeypatch.setattr(cache, "_loaded", {})
@@ -236,17 +252,9 @@ def test_compiling_ahead_is_what_the_filter_then_runs(short_logs, stored, monkey
     log = io.read_log(short_logs[0])
     steps = pipeline.steps_from_log(log, config)
     params = pipeline.params_from_log(log, "SIM", config)
-    compiled = []
-    handler = logging.Handler()
-    handler.emit = lambda record: compiled.append(record.getMessage())
-    logger = logging.getLogger("jax")
-    logger.addHandler(handler)
-    try:
-        with jax.log_compiles(True):
-            est = pipeline.estimate_steps([steps], [params], pipeline.noise_for("SIM", config),
-                                          config, chunk=256)[0]
-    finally:
-        logger.removeHandler(handler)
+    with _compile_log() as compiled:
+        est = pipeline.estimate_steps([steps], [params], pipeline.noise_for("SIM", config),
+                                      config, chunk=256)[0]
     assert np.all(np.isfinite(est.mean))
     big = [m for m in compiled if "XLA compilation" in m
            and any(k in m for k in ("filter", "_lean", "call"))]
@@ -265,22 +273,11 @@ def test_the_truth_reference_reuses_the_estimators_input_program(short_logs):
     compiled program (:class:`~jaxest.biped.steps.StepsLayout`): it compiles nothing of its
     own but the COM, and its raw inclinations equal the thesis configuration's."""
     from jaxest import evaluation
-    from jaxest.biped import estimator as E
-
-    import jax
 
     log = io.read_log(short_logs[0])
     pipeline.steps_from_log(log, E.EstimatorConfig())
-    compiled = []
-    handler = logging.Handler()
-    handler.emit = lambda record: compiled.append(record.getMessage())
-    logger = logging.getLogger("jax")
-    logger.addHandler(handler)
-    try:
-        with jax.log_compiles(True):
-            ref = evaluation.reference(log)
-    finally:
-        logger.removeHandler(handler)
+    with _compile_log() as compiled:
+        ref = evaluation.reference(log)
     assert not [m for m in compiled if "XLA compilation" in m and "_steps_arrays" in m], compiled
     raw = E.prepare_steps(log.plan(), log.imu(), log.imu_mask, log.t, log.dt,
                           E.EstimatorConfig.thesis())
