@@ -166,8 +166,11 @@ def test_a_robot_file_goes_into_the_log(made, tmp_path):
     biped = pipeline.params_from_log(lg, "SIM", E.EstimatorConfig.thesis()).biped
     assert float(biped.robot.m) == 42.5 and float(biped.robot.l1) == 0.2
     assert float(biped.contact.c_cont) == 4.5e5 and float(biped.contact.d_cont) == 2.4e3
-    robust = pipeline.params_from_log(lg, "SIM", E.EstimatorConfig()).biped  # two pads a point
-    assert float(robust.contact.c_cont) == 9.0e5 and float(robust.contact.d_cont) == 4.8e3
+    robust = pipeline.params_from_log(lg, "SIM", E.EstimatorConfig()).biped  # a law per corner
+    assert float(robust.contact.c_cont) == 4.5e5 and float(robust.contact.d_cont) == 2.4e3
+    centre = pipeline.params_from_log(  # the sole's centre line, two pads a point
+        lg, "SIM", E.EstimatorConfig(sole="centre", pads_per_point=2.0)).biped
+    assert float(centre.contact.c_cont) == 9.0e5 and float(centre.contact.d_cont) == 4.8e3
     robot.write_text("".join(f"{k} = {v!r}\n" for k, v in values.items() if k != "g"))
     with pytest.raises(bags.MapError, match=r"robot.toml: missing \['g'\]"):
         bags.read_robot(robot)
