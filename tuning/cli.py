@@ -75,7 +75,7 @@ def default_fit_r(objective: str, config: E.EstimatorConfig) -> bool:
     thesis's pseudo-measurements (z_full, z_acc), whose R the thesis set by hand. Under the
     IMU measurement model (the default estimator) R is the sensors' level (the presets), and
     a likelihood of one-step innovations, which sees the accelerometer's white noise rather
-    than the slow model errors that R covers, trusted the accelerometer 100-300 times more
+    than the slow model errors that R covers, trusted the accelerometer 50-1300 times more
     and lost on held-out logs; with R kept, it beats the presets (docs/tuning.md). The truth
     objective keeps R too: its RMSE cannot tell a joint scaling of Q, R and P0."""
     return objective in LIKELIHOODS and config.meas != "IMU"

@@ -173,7 +173,7 @@ class StepsLayout(NamedTuple):
                    float(config.swing_height), config.n, config.m)
 
 
-def _steps_arrays(config: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSample,
+def _steps_arrays(layout: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSample,
                   prev: imu_mod.ImuSample, right: dict | None, left: dict | None,
                   rows: Array, t: Array, dt: Array) -> Steps:
     """The array part of :func:`prepare_steps`, one traceable function of the host's
@@ -181,8 +181,8 @@ def _steps_arrays(config: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSam
     ``right`` / ``left`` the held wrenches (or None), ``rows`` (T,) bool the steps that
     carry a measurement."""
     yaw = jnp.asarray(plan["torso_yaw"])
-    new = imu_mod.imu_in_inertial_frame(cur, yaw, g=g, approximation=config.imu_approximation)
-    old = imu_mod.imu_in_inertial_frame(prev, yaw, g=g, approximation=config.imu_approximation)
+    new = imu_mod.imu_in_inertial_frame(cur, yaw, g=g, approximation=layout.imu_approximation)
+    old = imu_mod.imu_in_inertial_frame(prev, yaw, g=g, approximation=layout.imu_approximation)
     phi_V, dphi_V, phi_S, dphi_S = imu_mod.plane_inclinations(
         new, jnp.asarray(plan["torso_tilt"]), jnp.asarray(plan["torso_tilt_rate"]))
     imu_step = ImuStep(
@@ -194,7 +194,7 @@ def _steps_arrays(config: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSam
     uV = dyn.plane_input(plan, "V", right, left)
     uS = dyn.plane_input(plan, "S", right, left)
     T = rows.shape[0]
-    n = config.n
+    n = layout.n
     feet = jnp.stack([jnp.asarray(plan["right_foot_position"])[:, 2],
                       jnp.asarray(plan["left_foot_position"])[:, 2]], -1)
     u = BipedInput(
@@ -205,18 +205,18 @@ def _steps_arrays(config: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSam
         imu=imu_step,
         x_prev=jnp.zeros((T, n)),
         x_pred=jnp.zeros((T, n)),
-        swing=jnp.clip(feet / config.swing_height, 0.0, 1.0),
+        swing=jnp.clip(feet / layout.swing_height, 0.0, 1.0),
     )
-    z = jnp.zeros((T, config.m))
+    z = jnp.zeros((T, layout.m))
     zmask = jnp.broadcast_to(jnp.asarray(rows)[:, None], z.shape)
-    if config.meas == "IMU":  # the sensor's own quantities, no previous estimate involved
+    if layout.meas == "IMU":  # the sensor's own quantities, no previous estimate involved
         a = imu_step.acc
         z = z.at[:, :8].set(jnp.stack(
             [imu_step.phi[:, 0], imu_step.dphi[:, 0], a[:, 1], a[:, 2],
              imu_step.phi[:, 1], imu_step.dphi[:, 1], a[:, 0], a[:, 2]], -1))
-    k = 8 if config.meas != "FULL" else 12
-    if config.terrain:  # a foot's gap is measured while the plan has it on the ground
-        stance = feet < 0.2 * config.swing_height
+    k = 8 if layout.meas != "FULL" else 12
+    if layout.terrain:  # a foot's gap is measured while the plan has it on the ground
+        stance = feet < 0.2 * layout.swing_height
         zmask = zmask.at[:, k:k + 4].set(jnp.concatenate([stance, stance], -1))
     return make_steps(z, mask=zmask, u=u, t=t, dt=dt)
 
