@@ -271,7 +271,8 @@ def test_the_truth_reference_reuses_the_estimators_input_program(short_logs):
     """The raw-IMU reference that ``jaxest filter`` prints beside the estimate of a log with
     truth (``evaluation.reference``) prepares its inputs with the default estimator's
     compiled program (:class:`~jaxest.biped.steps.StepsLayout`): it compiles nothing of its
-    own but the COM, and its raw inclinations equal the thesis configuration's."""
+    own but the COM, and its raw inclinations and rates equal the thesis configuration's (the
+    rates to rounding: two compiled programs need not round alike)."""
     from jaxest import evaluation
 
     log = io.read_log(short_logs[0])
@@ -282,7 +283,8 @@ def test_the_truth_reference_reuses_the_estimators_input_program(short_logs):
     raw = E.prepare_steps(log.plan(), log.imu(), log.imu_mask, log.t, log.dt,
                           E.EstimatorConfig.thesis())
     np.testing.assert_array_equal(ref.x[:, [0, 6]], np.asarray(raw.u.imu.phi))
-    np.testing.assert_array_equal(ref.x[:, [3, 9]], np.asarray(raw.u.imu.dphi))
+    np.testing.assert_allclose(ref.x[:, [3, 9]], np.asarray(raw.u.imu.dphi), rtol=1e-12,
+                               atol=1e-15)
 
 
 def _estimate_metadata(path) -> dict:

@@ -58,9 +58,14 @@ def _rot2(yaw: Array) -> Array:
 
 def _rotate_tilt(phi_S: Array, phi_V: Array, yaw: Array) -> tuple[Array, Array]:
     """(phi_S, phi_V) after I rotates by yaw about z: T's z axis n ~ (tan phi_S, tan phi_V, 1)
-    keeps its direction, its horizontal part is expressed in the rotated axes."""
-    nxy = _rot2(yaw) @ jnp.stack([jnp.tan(phi_S), jnp.tan(phi_V)])
-    return jnp.arctan(nxy[0]), jnp.arctan(nxy[1])
+    keeps its direction, its horizontal part is expressed in the rotated axes.
+
+    Written as phi + (arctan(R n) - arctan(n)), not arctan(R n): at yaw = 0, R n is n exactly,
+    so the change is exactly 0 and the angles (and their rates, under jvp) come back bit for
+    bit; arctan(tan phi) need not round back to phi."""
+    n = jnp.stack([jnp.tan(phi_S), jnp.tan(phi_V)])
+    change = jnp.arctan(_rot2(yaw) @ n) - jnp.arctan(n)
+    return phi_S + change[0], phi_V + change[1]
 
 
 def stance_switch(
