@@ -11,7 +11,10 @@ per program the seconds of each phase, the size of its StableHLO module, and the
   ``jaxest filter`` compiles; ``pipeline._filter_chunk``);
 - ``thesis``: the same for ``--estimator thesis``;
 - ``linear``: the default estimator with ``--solver linear``;
-- ``simulator``: the simulator's 6 s walk (``jaxest simulate`` and ``jaxest demo``).
+- ``simulator``: the simulator's 6 s walk (``jaxest simulate`` and ``jaxest demo``);
+- ``imports``: not a program but every command's start, ``import jaxest.cli`` in 5 fresh
+  interpreters (``python -X importtime``): the median, and that run's slowest modules by
+  their own time (ml_dtypes 0.7.0 was 1.0-1.5 s of it, and is excluded in ``pyproject.toml``).
 
 Each program is compiled in a fresh process, so one's tracing caches do not shorten the next
 one's. Writes ``benchmarks/results/compile-cpu2.json`` by default. Compare two versions of
@@ -32,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-PROGRAMS = ("filter", "thesis", "linear", "simulator")
+PROGRAMS = ("filter", "thesis", "linear", "simulator", "imports")
 
 
 def _filter_program(name: str):
@@ -84,6 +87,24 @@ def profile(name: str) -> dict:
             "stablehlo_lines": lines, "run_s": float(np.median(runs))}
 
 
+def import_time(runs: int = 5, slowest: int = 5) -> dict:
+    """``import jaxest.cli`` in ``runs`` fresh interpreters: the median run's total [s] and
+    its ``slowest`` modules by their own import time [s] (``python -X importtime``)."""
+    totals = []
+    for _ in range(runs):
+        err = subprocess.run([sys.executable, "-X", "importtime", "-c", "import jaxest.cli"],
+                             check=True, capture_output=True, text=True).stderr
+        own = {}
+        for line in err.splitlines():
+            fields = line.removeprefix("import time:").split("|")
+            if line.startswith("import time:") and fields[0].strip().isdigit():
+                own[fields[2].strip()] = int(fields[0]) / 1e6  # microseconds
+        totals.append((sum(own.values()), own))
+    total, own = sorted(totals, key=lambda t: t[0])[runs // 2]
+    top = sorted(own.items(), key=lambda kv: -kv[1])[:slowest]
+    return {"program": "imports", "import_s": total, "slowest": dict(top)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--only", default=",".join(PROGRAMS),
@@ -103,6 +124,11 @@ def main(argv=None) -> int:
     print("| program | trace [s] | lower [s] | XLA compile [s] | StableHLO lines | run [s] |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for name in names:
+        if name == "imports":
+            rows.append(imp := import_time())
+            print(f"| import jaxest.cli: {imp['import_s']:.2f} s (median of 5); slowest: "
+                  + ", ".join(f"{m} {t:.2f} s" for m, t in imp["slowest"].items()) + " |")
+            continue
         out = subprocess.run([sys.executable, __file__, "--child", name], check=True,
                              capture_output=True, text=True).stdout
         row = json.loads(out.strip().splitlines()[-1])
