@@ -7,7 +7,7 @@ part: ``jax.jit(...).trace``, ``.lower`` and ``.compile`` are called directly), 
 per program the seconds of each phase, the size of its StableHLO module, and the median of
 5 runs after compilation:
 
-- ``filter``: the default estimator's filter chunk of 2048 steps for one log (what
+- ``filter``: the default estimator's filter chunk (``pipeline.CHUNK`` steps) for one log (what
   ``jaxest filter`` compiles; ``pipeline._filter_chunk``);
 - ``thesis``: the same for ``--estimator thesis``;
 - ``linear``: the default estimator with ``--solver linear``;

@@ -88,7 +88,7 @@ class Settings(NamedTuple):
     smooth: bool = False
     max_hold: float | None = io.DROPOUT_S
     health: H.HealthConfig = H.HealthConfig()
-    chunk: int = 2048  # not in the fingerprint
+    chunk: int = pipeline.CHUNK  # not in the fingerprint
     batch_size: int = 8  # not in the fingerprint
     export: str | None = None  # "csv" | "parquet": a table beside each output (not in it)
 

@@ -186,6 +186,17 @@ def _batch_health(cov_flags, nis, dof, valid, config: H.HealthConfig):
     return step.flags, ratio, H.summarize(step, valid)
 
 
+CHUNK = 1024
+"""Steps per compiled chunk of the filter (the default of every function here, of
+:class:`jaxest.batch.Settings` and of ``jaxest filter --chunk``). Every log is padded to whole
+chunks, and a padded step costs as much as a real one or more (it repeats the last row's
+inputs): a 6 s log (3000 steps) runs 3072 steps in chunks of 1024 and 4096 in chunks of 2048.
+Measured on 2026-12-24 (2-core machine), `jaxest filter data/walk.mcap` with its programs
+compiled, the two sizes in alternation six times: 0.1-0.6 s less wall and 0.5-0.7 s less CPU
+time with 1024 in every pair; on a 30,720-step log the two are level within the noise. The
+estimates do not depend on it (bit-identical)."""
+
+
 @functools.lru_cache(maxsize=None)
 def _model(config: E.EstimatorConfig):
     """The estimator's model; with ``config.reset`` its reset hook also restarts a filter
@@ -244,7 +255,7 @@ def _stack_batch(steps_list, params_list, length: int):
     return batch, params, _batch_prior(params, batch)
 
 
-def chunk_arguments(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 2048,
+def chunk_arguments(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = CHUNK,
                     source: str = "SIM") -> tuple:
     """Arguments ``(params, noise, belief, steps)`` of the filter's chunk program for a batch
     of ``n_logs`` logs, from a dummy log: the shapes and types :func:`estimate_steps` passes
@@ -266,7 +277,7 @@ def chunk_arguments(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 
     return params_b, noise_for(source, config), belief, batch
 
 
-def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = 2048,
+def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int = CHUNK,
                       source: str = "SIM") -> None:
     """Compile what :func:`estimate_steps` runs for a batch of ``n_logs`` logs (filtering
     only), without running it: e.g. in a thread while the logs are still being simulated or
@@ -282,7 +293,7 @@ def estimate_steps(
     noise: Noise,
     config: E.EstimatorConfig,
     *,
-    chunk: int = 2048,
+    chunk: int = CHUNK,
     smooth: bool = False,
     progress=None,
     health_config: H.HealthConfig = H.HealthConfig(),
@@ -518,7 +529,7 @@ def filter_log(
     params: str | Path | dict | None = None,
     preset: str | None = None,
     smooth: bool = False,
-    chunk: int = 2048,
+    chunk: int = CHUNK,
     compilation_cache: bool = True,
     **settings,
 ) -> Filtered:

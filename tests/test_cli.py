@@ -113,6 +113,22 @@ def test_help_explains_every_command():
     assert "--smooth" in r.output and "--preset" in r.output
 
 
+def test_the_filter_chunk_has_one_default():
+    """``jaxest filter --chunk`` defaults to :data:`jaxest.pipeline.CHUNK`, as the library's
+    functions and :class:`jaxest.batch.Settings` do (the command line cannot import pipeline
+    for its --help, so it spells the number out)."""
+    import inspect
+
+    import typer.main
+
+    from jaxest import batch
+
+    option = {p.name: p for p in typer.main.get_command(app).commands["filter"].params}["chunk"]
+    assert option.default == pipeline.CHUNK == batch.Settings._field_defaults["chunk"]
+    for fn in (pipeline.estimate_steps, pipeline.compile_estimator, pipeline.filter_log):
+        assert inspect.signature(fn).parameters["chunk"].default == pipeline.CHUNK
+
+
 def test_help_lists_the_exit_codes_and_every_fixed_choice():
     r = runner.invoke(app, ["--help"], env={"COLUMNS": "200"})
     assert r.exit_code == 0 and "Exit codes" in r.stdout and "--version" in r.stdout
