@@ -82,10 +82,10 @@ def demo(
     out.mkdir(parents=True, exist_ok=True)
     log_path, est_path, fig_path = out / "walk.mcap", out / "walk_estimate.mcap", out / "walk.png"
     config = E.ESTIMATORS[estimator.value]
-    # compile the filter on the second core while the simulator compiles and runs
+    # compile the filter on the second core while XLA compiles the simulator and it runs;
+    # started once the simulator is traced: two threads tracing at once contend for the GIL
     warm = threading.Thread(target=pipeline.compile_estimator, args=(config,), daemon=True)
-    warm.start()
-    sim = sim_mod.simulate_scenario("walk", seed, duration)
+    sim = sim_mod.simulate_scenario("walk", seed, duration, traced=warm.start)
     synthetic.write_simulated(log_path, sim, "walk", seed)
     typer.echo(f"simulated {duration:g} s of walking -> {log_path} ({time.perf_counter() - t0:.1f} s)")
     log = io.read_log(log_path)

@@ -41,7 +41,7 @@ Stance switch (plan sample with ``switch``): the true state is transformed exact
 from __future__ import annotations
 
 from functools import partial
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created)
 import jax
@@ -345,9 +345,14 @@ def simulate(
 
 def simulate_scenario(
     name: str, seed: int = 0, duration: float = 10.0, *, sensors: SensorParams | None = None,
-    dt: float = 0.002, substeps: int = 4,
+    dt: float = 0.002, substeps: int = 4, traced: Callable[[], None] | None = None,
 ) -> SimLog:
-    """Simulate a named scenario (:data:`SCENARIOS`) for ``duration`` [s] (non-vmapped)."""
+    """Simulate a named scenario (:data:`SCENARIOS`) for ``duration`` [s] (non-vmapped).
+
+    ``traced``: called once the simulator's program is traced and lowered (where the
+    compilation cache is on, else before it runs), while XLA has still to compile it: e.g. to
+    start other Python work in a thread that then does not contend with the tracing for the
+    interpreter (XLA's compilation releases it)."""
     gait, dist = scenario(name)
     T = int(round(duration / dt))
     sensors = SensorParams() if sensors is None else sensors
@@ -355,4 +360,6 @@ def simulate_scenario(
     run = partial(simulate, T=T, dt=dt, substeps=substeps)
     # the stored program where the command line turned it on: no tracing in a later process
     stored = cache.stored_program(run, args, key=f"simulate T={T} dt={dt} substeps={substeps}")
+    if traced is not None:
+        traced()
     return SimLog(*stored(*args)) if stored else run(*args)

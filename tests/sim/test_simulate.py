@@ -298,3 +298,36 @@ def test_board_sample_log_steps_onto_the_board_and_off_it():
         assert on.size > 250 and foot[on[0]:on[-1] + 1].all()  # > 0.5 s, in one stretch
     assert raised.min() > -1e-12 and raised.max() < d.board_height + 1e-12  # nothing else
     assert np.abs(log.truth.x_S[:, 1]).max() < 3e-3  # the static contact sink, a millimetre or two
+
+
+def test_traced_is_called_between_building_the_simulator_and_running_it(monkeypatch):
+    """``simulate_scenario(..., traced=f)`` calls f once the stored program is built (traced
+    and lowered) and before it runs (XLA compiles it on its first call), so that ``jaxest
+    demo`` starts the filter's tracing in its thread only then. With no compilation cache
+    (no stored program), f comes before the run."""
+    events = []
+
+    class Ran(Exception):
+        pass
+
+    def stored_program(fn, args, key):
+        assert key.startswith("simulate T=")
+        events.append("built")
+
+        def call(*a):
+            events.append("ran")
+            raise Ran  # stop before XLA compiles the simulator
+
+        return call
+
+    monkeypatch.setattr(S.cache, "stored_program", stored_program)
+    with pytest.raises(Ran):
+        S.simulate_scenario("walk", duration=0.1, traced=lambda: events.append("traced"))
+    assert events == ["built", "traced", "ran"]
+
+    events.clear()
+    monkeypatch.setattr(S.cache, "stored_program", lambda fn, args, key: None)
+    monkeypatch.setattr(S, "simulate", lambda *a, **kw: events.append("ran") or "log")
+    assert S.simulate_scenario("walk", duration=0.1, traced=lambda: events.append("traced")) \
+        == "log"
+    assert events == ["traced", "ran"]
