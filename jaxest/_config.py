@@ -47,8 +47,8 @@ def _backend_started() -> bool:
     try:
         from jax._src import xla_bridge
 
-        return bool(xla_bridge._backends)
-    except (ImportError, AttributeError):  # a jax without the attribute: assume it started
+        return xla_bridge.backends_are_initialized()
+    except (ImportError, AttributeError):  # a jax without the function: assume it started
         return True
 
 

@@ -52,7 +52,7 @@ def filter_cmd(
     imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (robust: found per log), or frequencies '18,31,52' [Hz]."),
     external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension; on in robust)."),
     reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension) or the filter diverges (non-finite state, covariance not positive definite)."),
-    chunk: int = typer.Option(1024, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats); jaxest.pipeline.CHUNK."),
+    chunk: int = typer.Option(1024, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats; default jaxest.pipeline.CHUNK)."),
     batch_size: int = typer.Option(8, min=1, help="Logs read, filtered and written at a time (memory ~ batch_size logs)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Filter every log again, even when its output is up to date (by default a complete output made from the same input with the same settings is kept: an interrupted run resumes)."),
     report: Optional[Path] = typer.Option(None, help="Write a JSON report of every log's outcome here (updated after every batch)."),
