@@ -352,14 +352,16 @@ def _instantiate(primal: Any, tangent: Any) -> Any:
 def _state_derivative_jvp(primals, tangents):
     params, x, u, t = primals
     dp, dx, du, dt_ = tangents
-    y = _rhs(params, x, u, t)
-    out = jnp.zeros_like(y)
-    if not _is_zero(dx):
+    if _is_zero(dx):
+        y = _rhs(params, x, u, t)
+        out = jnp.zeros_like(y)
+    else:  # x and its 10 shifted copies in one vmapped evaluation: one copy of the model
         eps = FD_STEP * (1.0 + jnp.abs(x))
-        X = x[None, :] + jnp.diag(eps)
+        X = x[None, :] + jnp.concatenate([jnp.zeros((1, x.shape[0]), x.dtype), jnp.diag(eps)])
         Y = jax.vmap(lambda xx: _rhs(params, xx, u, t))(X)
-        J = ((Y - y[None, :]) / eps[:, None]).T
-        out = out + J @ _instantiate(x, dx)
+        y = Y[0]
+        J = ((Y[1:] - y[None, :]) / eps[:, None]).T
+        out = J @ _instantiate(x, dx)
     if not (_is_zero(dp) and _is_zero(du) and _is_zero(dt_)):
         _, d_other = jax.jvp(
             lambda p_, u_, t_: _rhs(p_, x, u_, t_),

@@ -164,19 +164,19 @@ def _imu(k_bias: Array, k_noise: Array, k_vib: Array, k_yaw: Array, k_ori: Array
     yawI_i = yaw_I[ii]
     ni = ti.shape[0]
     tti_j = jnp.asarray(ti)
-    kb1, kb2 = jax.random.split(k_bias)
-    b_g = sp.gyro_bias * jax.random.normal(kb1, (3,))
-    b_a = sp.acc_bias * jax.random.normal(kb2, (3,))
+    nb_g, nb_a = _normals(jax.random.split(k_bias), (3,))
+    b_g, b_a = sp.gyro_bias * nb_g, sp.acc_bias * nb_a
     kn1, kn2 = jax.random.split(k_noise)
+    n_g, n_a, n_o = _normals(jnp.stack([kn1, kn2, k_ori]), (ni, 3))
     freqs = jnp.asarray(sp.vib_freqs)
     phases = jax.random.uniform(k_vib, (2, freqs.shape[0], 3), minval=0.0, maxval=2.0 * jnp.pi)
     arg = 2.0 * jnp.pi * freqs[None, :, None] * tti_j[:, None, None]  # (n, nf, 1)
     vib_g = sp.vib_gyro * jnp.sum(jnp.sin(arg + phases[0][None]), axis=1)
     vib_a = sp.vib_acc * jnp.sum(jnp.sin(arg + phases[1][None]), axis=1)
-    gyro = wb + b_g + vib_g + sp.gyro_noise * jax.random.normal(kn1, (ni, 3))
-    acc = fb + b_a + vib_a + sp.acc_noise * jax.random.normal(kn2, (ni, 3))
+    gyro = wb + b_g + vib_g + sp.gyro_noise * n_g
+    acc = fb + b_a + vib_a + sp.acc_noise * n_a
     yaw_off = sp.yaw_offset * jax.random.uniform(k_yaw, (), minval=-1.0, maxval=1.0)
-    ori_noise = sp.orientation_noise * jax.random.normal(k_ori, (ni, 3))
+    ori_noise = sp.orientation_noise * n_o
 
     def quat(R, yI, t, nz):
         Rw = _rz(yI + yaw_off + sp.yaw_drift * t) @ _axis_angle(nz) @ R
@@ -187,13 +187,20 @@ def _imu(k_bias: Array, k_noise: Array, k_vib: Array, k_yaw: Array, k_ori: Array
     return imu, yaw_off
 
 
+def _normals(keys: Array, shape: tuple[int, ...]) -> Array:
+    """Standard normal samples of ``shape`` for each of the keys (K, 2), (K, *shape): the same
+    numbers as one ``jax.random.normal`` per key, drawn by one vmapped call, which XLA compiles
+    once instead of once per key (about 0.3 s each on the 2-core machine)."""
+    return jax.vmap(lambda k: jax.random.normal(k, shape))(keys)
+
+
 def _force_sensors(k_ft: Array, sp: SensorParams, obs: dict, fi: np.ndarray, fs: np.ndarray
                    ) -> tuple[dict, dict]:
     """The feet's force-torque samples (plan steps fi, sub-steps fs) with noise: right, left."""
     nf = fi.shape[0]
-    kf = jax.random.split(k_ft, 4)
-    FK = obs["FK"][fi, fs] + sp.ft_force_noise * jax.random.normal(kf[0], (nf, 3))
-    MK = obs["MK"][fi, fs] + sp.ft_torque_noise * jax.random.normal(kf[1], (nf, 3))
-    FL = obs["FL"][fi, fs] + sp.ft_force_noise * jax.random.normal(kf[2], (nf, 3))
-    ML = obs["ML"][fi, fs] + sp.ft_torque_noise * jax.random.normal(kf[3], (nf, 3))
+    nFK, nMK, nFL, nML = _normals(jax.random.split(k_ft, 4), (nf, 3))
+    FK = obs["FK"][fi, fs] + sp.ft_force_noise * nFK
+    MK = obs["MK"][fi, fs] + sp.ft_torque_noise * nMK
+    FL = obs["FL"][fi, fs] + sp.ft_force_noise * nFL
+    ML = obs["ML"][fi, fs] + sp.ft_torque_noise * nML
     return {"force": FK, "torque": MK}, {"force": FL, "torque": ML}
