@@ -331,3 +331,45 @@ def test_traced_is_called_between_building_the_simulator_and_running_it(monkeypa
     assert S.simulate_scenario("walk", duration=0.1, traced=lambda: events.append("traced")) \
         == "log"
     assert events == ["traced", "ran"]
+
+
+def test_the_state_jacobian_traces_the_body_model_once(monkeypatch):
+    """Newton's iteration matrix (the forward-difference Jacobian of ``state_derivative``)
+    evaluates x and its 10 shifted copies as one vmapped call: one copy of the body's model in
+    the simulator's program. It equals the Jacobian of separate evaluations to rounding."""
+    from jaxest.sim import body as B
+
+    tp = S._truth_params(None, S.Disturbance())
+    calls = []
+    rhs = B._rhs
+    monkeypatch.setattr(B, "_rhs", lambda *a: calls.append(1) or rhs(*a))
+    sizes = dict(c=3, dc=3, ddc=3, beta=2, dbeta=2, ddbeta=2, eR=3, deR=3, eL=3, deL=3,
+                 alpha=4, dalpha=4, push=5, board=4)
+    u = B.StepInput(**{f: np.zeros(sizes.get(f, ())) for f in B.StepInput._fields})
+    d = S.Disturbance()
+    u = u._replace(eR=np.array([0.0, -0.1, 0.0]), eL=np.array([0.0, 0.1, 0.0]),
+                   c=np.array([0.0, 0.0, 0.9]),
+                   push=np.array([d.push_time, d.push_duration, *d.push_force]),
+                   board=np.array([d.board_height, d.board_x0, d.board_length, d.board_edge]))
+    x = np.zeros(10)
+    x[4] = float(B.static_sink(tp.robot, tp.contact))
+    J = jax.jit(jax.jacfwd(B.state_derivative, argnums=1))(tp, x, u, 0.0)
+    assert len(calls) == 1
+    one = jax.jit(rhs)  # separate evaluations
+    y = one(tp, x, u, 0.0)
+    eps = B.FD_STEP * (1.0 + np.abs(x))
+    cols = [(np.asarray(one(tp, x + e * np.eye(10)[i], u, 0.0)) - np.asarray(y)) / e
+            for i, e in enumerate(eps)]
+    np.testing.assert_allclose(J, np.stack(cols, 1), rtol=1e-6, atol=1e-6 * np.abs(J).max())
+    assert np.abs(J[5:, :5]).max() > 1e3  # the stiff contact is in it
+
+
+def test_noise_draws_are_the_per_key_draws():
+    """The sensors draw every shape's noise by one vmapped call (one compiled copy of the
+    generator): the same numbers as a ``jax.random.normal`` per key."""
+    from jaxest.sim import sensors as SS
+
+    keys = jax.random.split(jax.random.PRNGKey(7), 4)
+    drawn = np.asarray(SS._normals(keys, (50, 3)))
+    for k, d in zip(keys, drawn):
+        np.testing.assert_array_equal(d, jax.random.normal(k, (50, 3)))
