@@ -182,6 +182,11 @@ def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_pa
             assert r.exit_code == 0, r.output
             assert seen["objective"] == objective and type(seen["objective"]) is str
             assert seen["kind"] == kind and type(seen["kind"]) is str
+            assert seen["remat_chunk"] == "auto"  # no --remat-chunk: tune_command decides
+    for chunk in (0, 300):
+        r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
+                                "--remat-chunk", str(chunk)])
+        assert r.exit_code == 0 and seen["remat_chunk"] == chunk, r.output
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"), "--kind", "full"])
     assert r.exit_code == 2 and "full" in r.stderr and not r.stdout
     # tune_command's own refusals: stderr and the "jaxest" logger, exit code 2

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import sys
 import time
 from typing import Mapping, NamedTuple, Sequence
@@ -165,6 +166,20 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
                         length=T)
 
 
+def _remat_chunk(o: "TuneOptions", steps: Sequence) -> int | None:
+    """``o.remat_chunk`` resolved for the training logs' steps: "auto" by
+    :func:`auto_remat_chunk` for one minibatch (the gradient runs over one at a time), 0 as
+    None; ValueError for anything but a number of steps."""
+    chunk = o.remat_chunk
+    if chunk == "auto":
+        per_batch = min(o.batch_size or len(steps), len(steps))
+        return auto_remat_chunk(per_batch, max(int(s.z.shape[0]) for s in steps))
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
+                              or chunk < 0):
+        raise ValueError(f"--remat-chunk must be a number of steps (0: never), got {chunk!r}")
+    return chunk or None
+
+
 class TuneOptions(NamedTuple):
     """Everything ``jaxest tune`` can be told besides its logs and output file: one object
     for the command line (``jaxest tune``), the Python API (:func:`tune_command`) and the
@@ -194,7 +209,8 @@ class TuneOptions(NamedTuple):
     The optimiser (:class:`tuning.fit.FitConfig`): steps, lr, warmup, batch_size, seed,
     patience (early stopping on ``val``). Data and files: val (validation logs), resume /
     checkpoint (npz checkpoint to continue from / to write), remat_chunk (steps per
-    rematerialised chunk, for long logs).
+    rematerialised chunk of the backward pass; "auto" (default): :func:`auto_remat_chunk`;
+    None or 0: never).
     """
 
     estimator: str = "robust"
@@ -222,7 +238,34 @@ class TuneOptions(NamedTuple):
     val: Sequence[str] | None = None
     resume: str | None = None
     checkpoint: str | None = None
-    remat_chunk: int | None = None
+    remat_chunk: int | str | None = "auto"
+
+
+TAPE_BYTES_PER_STEP = 330e3
+"""[bytes] What the gradient's tape keeps per step and log without rematerialisation (the
+default estimator): `jaxest tune` on 8 logs x 3000 steps peaked at 9.2 GB, on one log at 2.4 GB
+(2026-12-24, docs/tuning.md)."""
+
+REMAT_CHUNK = 256
+"""Steps per rematerialised chunk when :func:`auto_remat_chunk` turns it on."""
+
+
+def physical_memory() -> int:
+    """The machine's memory [bytes] (8 GiB where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return 8 << 30
+
+
+def auto_remat_chunk(logs: int, steps: int, memory: int | None = None) -> int | None:
+    """The remat chunk for a gradient over ``logs`` logs of ``steps`` steps at once:
+    :data:`REMAT_CHUNK` where the plain tape (:data:`TAPE_BYTES_PER_STEP` per log-step) would
+    take more than a quarter of ``memory`` (default :func:`physical_memory`), else None (no
+    rematerialisation: its program compiles 10-25 % faster; a step costs about the same
+    either way, docs/tuning.md)."""
+    memory = physical_memory() if memory is None else memory
+    return REMAT_CHUNK if logs * steps * TAPE_BYTES_PER_STEP > memory / 4 else None
 
 
 def tune_command(
@@ -268,6 +311,7 @@ def tune_command(
         if o.model_uncertainty:
             tr_logs, tr_steps, tr_params = with_model_uncertainty(
                 tr_logs, tr_steps, tr_params, o.model_uncertainty)
+        o = o._replace(remat_chunk=_remat_chunk(o, tr_steps))
         train = log_batch(tr_logs, tr_steps, tr_params, o.remat_chunk, need_truth, new_only)
         vbatch = None
         if o.val:
@@ -348,7 +392,8 @@ def tune_command(
     if vbatch is not None:
         print(f"  val loss   {fmt(res.initial_val_loss, res.final_val_loss)} "
               f"(best {res.best_loss:.6g} at step {res.best_step})", file=stream)
+    remat = f", rematerialised in chunks of {o.remat_chunk} steps" * bool(o.remat_chunk)
     print(f"  time: read {t_read:.1f} s, first step {times[0]:.1f} s (compilation), "
-          f"then {per_step * 1e3:.1f} ms/step", file=stream)
+          f"then {per_step * 1e3:.1f} ms/step{remat}", file=stream)
     print(f"  wrote {out}", file=stream)
     return 0

@@ -209,7 +209,7 @@ def tune(
     seed: int = typer.Option(0, help="Seed of the minibatch order."),
     checkpoint: Optional[Path] = typer.Option(None, help="Write a resumable checkpoint here."),
     resume: Optional[Path] = typer.Option(None, help="Resume from a checkpoint."),
-    remat_chunk: Optional[int] = typer.Option(None, help="Rematerialise the backward pass in chunks of this many steps (bounded memory for long logs)."),
+    remat_chunk: Optional[int] = typer.Option(None, help="Rematerialise the backward pass in chunks of this many steps (bounded memory for many or long logs); 0: never. Default: chunks of 256 steps where the plain pass would need more than a quarter of the machine's memory (about 330 kB per step and log)."),
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (default implicit Euler; 0 = explicit, compiles faster)."),
     solver: Optional[SolverChoice] = typer.Option(None, help=SOLVER_HELP),
     fit_p0: bool = typer.Option(False, help="Also fit the diagonal of P0."),
@@ -236,7 +236,8 @@ def tune(
         fit_r=fit_r, model_params=tuple(model_param or ()), model_uncertainty=uncertainty,
         steps=steps, lr=lr, batch_size=batch_size, seed=seed,
         val=[str(p) for p in val] if val else None, resume=str(resume) if resume else None,
-        checkpoint=str(checkpoint) if checkpoint else None, remat_chunk=remat_chunk)
+        checkpoint=str(checkpoint) if checkpoint else None,
+        remat_chunk="auto" if remat_chunk is None else remat_chunk)
     code = tune_command([str(p) for p in logs], str(out), options)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)

@@ -69,6 +69,48 @@ def test_tune_command_refuses_bad_input_with_exit_2_and_writes_nothing(tmp_path,
     assert not (tmp_path / "x.json").exists()
 
 
+def test_remat_is_automatic_where_the_tape_would_not_fit(tmp_path, monkeypatch, capsys):
+    """``remat_chunk="auto"`` (the default, ``jaxest tune`` without ``--remat-chunk``)
+    rematerialises in chunks of REMAT_CHUNK steps where one minibatch's plain tape would need
+    more than a quarter of the memory; a number is used as given, 0 means never, anything
+    else is refused."""
+    import tuning.cli as TC
+
+    GB = 1e9
+    assert TC.auto_remat_chunk(1, 3000, 24 * GB) is None  # 1 GB of 24
+    assert TC.auto_remat_chunk(8, 3000, 24 * GB) == TC.REMAT_CHUNK  # 7.9 GB of 24
+    assert TC.auto_remat_chunk(8, 3000, 64 * GB) is None
+    assert TC.physical_memory() > 1 << 30
+
+    paths = []
+    for seed in (0, 1):
+        p = tmp_path / f"stand{seed}.mcap"
+        jio.write_log(p, standing_log_arrays(200, seed), source="sim", scenario="stand")
+        paths.append(str(p))
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def log_batch(logs, steps, params, remat_chunk, *a):
+        seen.append(remat_chunk)
+        raise Stop
+
+    monkeypatch.setattr(TC, "log_batch", log_batch)
+    # 2 logs x 200 steps x 330 kB = 132 MB: over a quarter of 0.4 GB, one log (66 MB) is not
+    monkeypatch.setattr(TC, "physical_memory", lambda: 0.4 * GB)
+    for options, chunk in (({}, TC.REMAT_CHUNK), ({"batch_size": 1}, None),
+                           ({"remat_chunk": 0}, None), ({"remat_chunk": None}, None),
+                           ({"remat_chunk": 50}, 50)):
+        with pytest.raises(Stop):
+            tune_command(paths, str(tmp_path / "x.json"), **options)
+        assert seen.pop() == chunk, options
+    for bad in (-1, "many", 2.5, True):
+        assert tune_command(paths, str(tmp_path / "x.json"), remat_chunk=bad) == 2
+        assert "--remat-chunk must be" in capsys.readouterr().err
+    assert not seen and not (tmp_path / "x.json").exists()
+
+
 def test_which_entries_of_r_the_fit_keeps():
     from tuning.cli import SENSOR_COMPONENTS, frozen_r_mask
 
