@@ -183,6 +183,10 @@ def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_pa
             assert seen["objective"] == objective and type(seen["objective"]) is str
             assert seen["kind"] == kind and type(seen["kind"]) is str
             assert seen["remat_chunk"] == "auto"  # no --remat-chunk: tune_command decides
+            assert seen["gradient"] == "exact"
+    r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
+                            "--gradient", "frozen"])
+    assert r.exit_code == 0 and seen["gradient"] == "frozen" and type(seen["gradient"]) is str
     for chunk in (0, 300):
         r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                                 "--remat-chunk", str(chunk)])

@@ -29,6 +29,9 @@ def test_tune_then_filter_with_the_file_as_typed(tmp_path, jaxest_cli):
     assert fo["objective"] == "nll" and fo["steps"] == 2
     assert fo["final_train_loss"] < fo["initial_train_loss"]
     assert fo["likelihood_scores"] == "new IMU samples"  # hold mode: each sample once
+    from tuning.cli import auto_remat_chunk
+
+    assert fo["gradient"] == "exact" and fo["remat_chunk"] == auto_remat_chunk(1, 3000)
     # the pipeline reads it back: the estimator it was fitted for, its fitted noise
     tuned = pipeline.load_params(tmp_path / "tuned.json")
     config = E.config_from_dict(tuned["config"])

@@ -8,6 +8,7 @@ warnings go to stderr and to the "jaxest" logger.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import os
@@ -29,6 +30,8 @@ from tuning.biped import BIPED_MODEL_PATHS, biped_parameterization, biped_rate_o
 
 OBJECTIVES = ("nll", "nll_all", "truth", "rate")
 LIKELIHOODS = ("nll", "nll_all")
+GRADIENTS = ("exact", "frozen")
+"""How the tuning gradient treats the EKF's Jacobians: differentiated (exact) or held fixed."""
 
 SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "dz_V": 4, "dy_V": 5,
                                  "phi_S": 6, "z_S": 7, "dphi_S": 9, "dz_S": 10, "dx_S": 11}
@@ -210,7 +213,9 @@ class TuneOptions(NamedTuple):
     patience (early stopping on ``val``). Data and files: val (validation logs), resume /
     checkpoint (npz checkpoint to continue from / to write), remat_chunk (steps per
     rematerialised chunk of the backward pass; "auto" (default): :func:`auto_remat_chunk`;
-    None or 0: never).
+    None or 0: never). gradient: "exact", or "frozen" (the EKF's Jacobians held fixed under
+    differentiation, ``StateSpaceModel.differentiate_jacobians=False``: an approximate
+    gradient without the model's second derivatives, docs/tuning.md).
     """
 
     estimator: str = "robust"
@@ -239,6 +244,7 @@ class TuneOptions(NamedTuple):
     resume: str | None = None
     checkpoint: str | None = None
     remat_chunk: int | str | None = "auto"
+    gradient: str = "exact"
 
 
 TAPE_BYTES_PER_STEP = 330e3
@@ -289,12 +295,12 @@ def tune_command(
         raise TypeError(f"tune_command() got unknown options {unknown}; see TuneOptions")
     o = (options or TuneOptions())._replace(**changes)
     stream = sys.stdout if stream is None else stream
-    if o.objective not in OBJECTIVES:
-        _complain(f"error: unknown objective {o.objective!r}; use one of "
-                  f"{', '.join(OBJECTIVES)}")
-        return 2
-    if not logs:
-        _complain("error: no training logs given")
+    choices = {"objective": OBJECTIVES, "gradient": GRADIENTS}
+    wrong = [f"unknown {k} {getattr(o, k)!r}; use one of {', '.join(v)}"
+             for k, v in choices.items() if getattr(o, k) not in v] + (
+        [] if logs else ["no training logs given"])
+    if wrong:
+        _complain(f"error: {wrong[0]}")
         return 2
     try:
         config = pipeline.estimator_config(o.estimator, model=o.model, meas=o.meas,
@@ -311,12 +317,12 @@ def tune_command(
         if o.model_uncertainty:
             tr_logs, tr_steps, tr_params = with_model_uncertainty(
                 tr_logs, tr_steps, tr_params, o.model_uncertainty)
-        o = o._replace(remat_chunk=_remat_chunk(o, tr_steps))
-        train = log_batch(tr_logs, tr_steps, tr_params, o.remat_chunk, need_truth, new_only)
+        remat = _remat_chunk(o, tr_steps)
+        train = log_batch(tr_logs, tr_steps, tr_params, remat, need_truth, new_only)
         vbatch = None
         if o.val:
             v_logs, _, v_steps, v_params = read_logs(o.val, config, o.source, need_truth)
-            vbatch = log_batch(v_logs, v_steps, v_params, o.remat_chunk, need_truth, new_only)
+            vbatch = log_batch(v_logs, v_steps, v_params, remat, need_truth, new_only)
         t_read = time.perf_counter() - t0
     except (OSError, ValueError) as exc:  # LogFormatError is a ValueError
         _complain(f"error: {exc}")
@@ -337,23 +343,26 @@ def tune_command(
     except ValueError as exc:
         _complain(f"error: {exc}")
         return 2
-    problem = O.Problem(E.make_model(config), param, E.initial_belief)
+    model = E.make_model(config)
+    if o.gradient == "frozen":
+        model = dataclasses.replace(model, differentiate_jacobians=False)
+    problem = O.Problem(model, param, E.initial_belief)
     if o.objective in LIKELIHOODS:
-        obj = O.nll_objective(problem, components=components, remat_chunk=o.remat_chunk,
+        obj = O.nll_objective(problem, components=components, remat_chunk=remat,
                               estimate_aware=o.objective == "nll_all")
     elif o.objective == "truth":
         # relative to the presets' own errors on the training logs: unit-free, 1 at the start
         reference = state_rmse(problem, param.init(), train, SCORED_STATES.values())
         obj = O.relative_rmse_objective(problem, reference, nees_weight=NEES_WEIGHT,
-                                        remat_chunk=o.remat_chunk)
+                                        remat_chunk=remat)
     else:
-        obj = biped_rate_objective(problem, remat_chunk=o.remat_chunk)
+        obj = biped_rate_objective(problem, remat_chunk=remat)
 
     # everything the objective holds as constants: the stored gradient program's key
     constants = (noise0, base_params, frozen_r, reference if o.objective == "truth" else None)
     program_key = hashlib.sha256(repr((
         E.config_to_dict(config), o.objective, o.kind, o.share_planes, o.fit_p0,
-        tuple(o.model_params), o.remat_chunk, components, NEES_WEIGHT,
+        tuple(o.model_params), remat, o.gradient, components, NEES_WEIGHT,
         SCORED_STATES)).encode() + b"".join(
         np.ascontiguousarray(np.asarray(a)).tobytes()
         for a in jax.tree_util.tree_leaves(constants))).hexdigest()
@@ -370,7 +379,8 @@ def tune_command(
     output.save_params(out, param, res.theta,
                        config=output.estimator_config_dict(config, src[0]),
                        train=logs, val=o.val or (), objective=o.objective, result=res,
-                       extra={"remat_chunk": o.remat_chunk, "batch_size": o.batch_size,
+                       extra={"remat_chunk": remat, "batch_size": o.batch_size,
+                              "gradient": o.gradient,
                               "likelihood_scores": "new IMU samples" if new_only else
                               ("every step" if o.objective in LIKELIHOODS else None),
                               "model_uncertainty": dict(o.model_uncertainty or {}),
@@ -392,8 +402,8 @@ def tune_command(
     if vbatch is not None:
         print(f"  val loss   {fmt(res.initial_val_loss, res.final_val_loss)} "
               f"(best {res.best_loss:.6g} at step {res.best_step})", file=stream)
-    remat = f", rematerialised in chunks of {o.remat_chunk} steps" * bool(o.remat_chunk)
+    chunks = f", rematerialised in chunks of {remat} steps" * bool(remat)
     print(f"  time: read {t_read:.1f} s, first step {times[0]:.1f} s (compilation), "
-          f"then {per_step * 1e3:.1f} ms/step{remat}", file=stream)
+          f"then {per_step * 1e3:.1f} ms/step{chunks}", file=stream)
     print(f"  wrote {out}", file=stream)
     return 0

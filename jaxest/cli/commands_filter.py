@@ -17,6 +17,7 @@ from jaxest.cli.common import (
     SOLVER_HELP,
     EstimatorChoice,
     ExportChoice,
+    GradientChoice,
     ImuModeChoice,
     KindChoice,
     MeasChoice,
@@ -209,6 +210,7 @@ def tune(
     seed: int = typer.Option(0, help="Seed of the minibatch order."),
     checkpoint: Optional[Path] = typer.Option(None, help="Write a resumable checkpoint here."),
     resume: Optional[Path] = typer.Option(None, help="Resume from a checkpoint."),
+    gradient: GradientChoice = typer.Option(GradientChoice.exact, help="exact, or frozen: the EKF's Jacobians held fixed in the gradient (no second derivatives of the model; an approximation, 2-3x faster steps and half the compile time; docs/tuning.md)."),
     remat_chunk: Optional[int] = typer.Option(None, help="Rematerialise the backward pass in chunks of this many steps (bounded memory for many or long logs); 0: never. Default: chunks of 256 steps where the plain pass would need more than a quarter of the machine's memory (about 330 kB per step and log)."),
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (default implicit Euler; 0 = explicit, compiles faster)."),
     solver: Optional[SolverChoice] = typer.Option(None, help=SOLVER_HELP),
@@ -237,7 +239,7 @@ def tune(
         steps=steps, lr=lr, batch_size=batch_size, seed=seed,
         val=[str(p) for p in val] if val else None, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None,
-        remat_chunk="auto" if remat_chunk is None else remat_chunk)
+        remat_chunk="auto" if remat_chunk is None else remat_chunk, gradient=gradient.value)
     code = tune_command([str(p) for p in logs], str(out), options)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)

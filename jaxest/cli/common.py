@@ -72,6 +72,11 @@ class SolverChoice(str, Enum):
     linear = "linear"
 
 
+class GradientChoice(str, Enum):
+    exact = "exact"
+    frozen = "frozen"
+
+
 SOLVER_HELP = ("Solver of the implicit step: newton (iterated to convergence, with a line "
                "search; both estimators' default) or linear (one Newton iteration, the "
                "linearly implicit method: runs up to 1.4x faster, the same "

@@ -37,6 +37,14 @@ has become implausible (the thesis's proposal in ch. 4.3/5). ``flag`` () bool is
 step in ``FilterResult.reset``; on such a step the stored transition Jacobian is zero, so the
 smoother does not carry information across the reset.
 
+``differentiate_jacobians=False`` holds the linearisation fixed under differentiation: the
+filter's A, W, Z and V go through ``jax.lax.stop_gradient``, so a gradient of the filter (e.g.
+of its log-likelihood with respect to Q and R) keeps every first-order path through the means,
+gains and covariances and drops only the Jacobians' own dependence on the estimate and the
+parameters: the second derivatives of the model, which are most of a biped gradient's cost
+(docs/tuning.md, "The gradient with the linearisation held fixed"). The filter's numbers do
+not change.
+
 The model is registered as a PyTree with no leaves, so it can be passed straight through
 ``jax.jit`` and ``jax.vmap`` (with ``in_axes=None``) like any other argument.
 """
@@ -67,6 +75,7 @@ class StateSpaceModel:
     prepare_update: Callable[..., PyTree] | None = None
     reset: Callable[..., PyTree] | None = None
     noise_gain: Callable[..., Array] | None = None
+    differentiate_jacobians: bool = True
 
 
 jax.tree_util.register_dataclass(
@@ -81,8 +90,17 @@ jax.tree_util.register_dataclass(
         "prepare_update",
         "reset",
         "noise_gain",
+        "differentiate_jacobians",
     ],
 )
+
+
+def _held(model: StateSpaceModel, *jacobians: Array | None) -> tuple[Array | None, ...]:
+    """The Jacobians as they enter the filter: unchanged, or constants under differentiation
+    (``model.differentiate_jacobians=False``)."""
+    if model.differentiate_jacobians:
+        return jacobians
+    return tuple(None if J is None else jax.lax.stop_gradient(J) for J in jacobians)
 
 
 def _split_aux(model: StateSpaceModel, out: PyTree) -> tuple[Array, PyTree]:
@@ -107,7 +125,8 @@ def transition_and_jacobians(
             return x_next, (x_next, aux)
 
         A, (x_next, aux) = jax.jacfwd(fx, has_aux=True)(x)
-        return x_next, A, None if gain is None else jnp.diag(gain), aux
+        A, W = _held(model, A, None if gain is None else jnp.diag(gain))
+        return x_next, A, W, aux
 
     def fxw(x_, w_):
         x_next, aux = _split_aux(model, model.transition(params, x_, u, t, dt, w_))
@@ -115,7 +134,8 @@ def transition_and_jacobians(
 
     w0 = jnp.zeros((nw,), dtype=x.dtype)
     (A, W), (x_next, aux) = jax.jacfwd(fxw, argnums=(0, 1), has_aux=True)(x, w0)
-    return x_next, A, W if gain is None else W * gain[None, :], aux
+    A, W = _held(model, A, W if gain is None else W * gain[None, :])
+    return x_next, A, W, aux
 
 
 def observation_and_jacobians(
@@ -130,7 +150,7 @@ def observation_and_jacobians(
             return z, z
 
         Z, z = jax.jacfwd(hx, has_aux=True)(x)
-        return z, Z, None
+        return z, _held(model, Z)[0], None
 
     def hxv(x_, v_):
         z = model.observation(params, x_, u, t, v_)
@@ -138,6 +158,7 @@ def observation_and_jacobians(
 
     v0 = jnp.zeros((nv,), dtype=x.dtype)
     (Z, V), z = jax.jacfwd(hxv, argnums=(0, 1), has_aux=True)(x, v0)
+    Z, V = _held(model, Z, V)
     return z, Z, V
 
 

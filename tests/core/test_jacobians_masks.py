@@ -216,3 +216,58 @@ def test_reset_hook_restarts_from_the_prior_and_cuts_the_smoother():
     np.testing.assert_allclose(sm.smoothed.mean[-2], res.filtered.mean[-2], rtol=1e-14)
     plain = filter(ex.LINEAR_MODEL, params, noise, prior, steps)
     assert not bool(jnp.any(plain.reset))
+
+
+def test_frozen_jacobians_give_the_gradient_of_the_linearisation_held_fixed():
+    """``differentiate_jacobians=False`` filters the same numbers, and its gradient is that of a
+    filter whose A, W, Z, V are the nominal run's, given as data: the reference model below
+    has the same means but a custom JVP that returns those constant matrices. The exact
+    gradient differs on this nonlinear model."""
+    import dataclasses
+
+    rng = np.random.default_rng(3)
+    T = 40
+    u = jnp.asarray(rng.normal(size=(T, 1)))
+    steps = make_steps(jnp.asarray(rng.normal(size=(T, 2)) * 0.1), u=u, dt=0.05)
+    init = Gaussian(jnp.array([0.3, -0.2, 0.5]), jnp.eye(3) * 0.1)
+    frozen = dataclasses.replace(GENERAL, differentiate_jacobians=False)
+
+    def noise_of(s):  # log-scales of Q and R
+        return Noise(jnp.exp(s[0]) * jnp.array([[0.04, 0.01], [0.01, 0.09]]),
+                     jnp.exp(s[1]) * 0.01 * jnp.eye(2))
+
+    def ll(model, s, steps=steps):
+        return filter(model, P_GEN, noise_of(s), init, steps).total_log_likelihood
+
+    s0 = jnp.array([0.2, -0.1])
+    assert ll(frozen, s0) == ll(GENERAL, s0)
+    nominal = filter(GENERAL, P_GEN, noise_of(s0), init, steps)
+    prev = jnp.concatenate([init.mean[None], nominal.filtered.mean[:-1]])
+    np.testing.assert_allclose(nominal.predicted.mean[0],
+                               f_general(P_GEN, prev[0], u[0], 0.0, 0.05, jnp.zeros(2)))
+    lin = lambda x, uk: linearize(GENERAL, P_GEN, x, uk, 0.0, 0.05, nw=2, nv=2)  # noqa: E731
+    A, W = (jax.vmap(lin)(prev, u)[i] for i in (0, 1))
+    Z, V = (jax.vmap(lin)(nominal.predicted.mean, u)[i] for i in (2, 3))
+
+    @jax.custom_jvp
+    def f_fixed(x, w, uk, A, W):
+        return f_general(P_GEN, x, uk, 0.0, 0.05, w)
+
+    f_fixed.defjvp(lambda p, t: (f_fixed(*p), p[3] @ t[0] + p[4] @ t[1]))
+
+    @jax.custom_jvp
+    def h_fixed(x, v, uk, Z, V):
+        return h_general(P_GEN, x, uk, 0.0, v)
+
+    h_fixed.defjvp(lambda p, t: (h_fixed(*p), p[3] @ t[0] + p[4] @ t[1]))
+    reference = StateSpaceModel(
+        lambda p, x, u_, t, dt, w: f_fixed(x, w, u_[0], u_[1], u_[2]),
+        lambda p, x, u_, t, v: h_fixed(x, v, u_[0], u_[3], u_[4]), False, False)
+    ref_steps = steps._replace(u=(u, A, W, Z, V))
+    assert ll(reference, s0, ref_steps) == pytest.approx(float(ll(GENERAL, s0)), rel=1e-13)
+
+    g_frozen = jax.grad(lambda s: ll(frozen, s))(s0)
+    g_reference = jax.grad(lambda s: ll(reference, s, ref_steps))(s0)
+    g_exact = jax.grad(lambda s: ll(GENERAL, s))(s0)
+    np.testing.assert_allclose(g_frozen, g_reference, rtol=1e-10)
+    assert np.max(np.abs(g_exact - g_frozen) / np.abs(g_exact)) > 1e-4

@@ -53,6 +53,7 @@ def test_tune_command_refuses_bad_input_with_exit_2_and_writes_nothing(tmp_path,
     assert tune_command(paths, str(tmp_path / "x.json"), objective="bogus") == 2
     assert tune_command(paths, str(tmp_path / "x.json"), model_params=("no_such",)) == 2
     assert tune_command(paths, str(tmp_path / "x.json"), imu_notch="fast") == 2
+    assert tune_command(paths, str(tmp_path / "x.json"), gradient="approximate") == 2
     assert tune_command(paths, str(tmp_path / "x.json"), estimator="nope") == 2
     assert tune_command([str(tmp_path / "missing.mcap")], str(tmp_path / "x.json")) == 2
     # one options object; keyword changes replace its fields, unknown names are refused
