@@ -215,6 +215,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--objectives", default="truth,nll")
     ap.add_argument("--model-params", default="c_cont,d_cont",
                     help="model parameters fitted as multipliers too ('' for Q and R only)")
+    ap.add_argument("--gradient", default="exact", choices=("exact", "frozen"),
+                    help="the fits' gradient: exact, or with the EKF's Jacobians held fixed "
+                         "(jaxest tune --gradient frozen)")
     ap.add_argument("--fit-r", default="auto",
                     help="objectives (comma-separated) that fit R too; the others keep the "
                          "presets' R ('' none; auto: jaxest tune's default, "
@@ -281,7 +284,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             fit_one(name, train, a.steps, a.lr, path, a.batch_size,
                     [m for m in a.model_params.split(",") if m],
                     fit_r=None if a.fit_r == "auto" else name in a.fit_r.split(","),
-                    model_uncertainty=uncertainty,
+                    model_uncertainty=uncertainty, gradient=a.gradient,
                     **est_options)
         tuned[name] = pipeline.load_params(path)
         fits[name] = tuned[name]["fitted_on"]
@@ -303,6 +306,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
                "meas": a.meas, "model_uncertainty": a.model_uncertainty,
                "external_force": a.external_force,
                "batch_size": a.batch_size, "model_params": a.model_params,
+               "gradient": a.gradient,
                **scored["test"], "sets": scored, "fits": fits, "simulation_seconds": t_sim}
     io.write_json(a.out / "study.json", summary)
     plot_losses(fits, a.out / "loss.png")
