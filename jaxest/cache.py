@@ -25,7 +25,10 @@ key, and tracing the default estimator's filter takes longer than loading its co
 ``jax.export`` module, in the cache folder's ``programs/``), keyed by the jaxest source, the
 jax version, the backend and the arguments' shapes, so that a later process neither traces
 nor compiles it. A file that cannot be read is rebuilt; files are written whole (a temporary
-file renamed into place), so processes sharing the folder never see half a program.
+file renamed into place), so processes sharing the folder never see half a program. The
+programs a fresh install runs first also ship with the source, traced ahead
+(:data:`SHIPPED`, :mod:`jaxest.shipped`): a program missing from the folder is looked up
+there before it is traced.
 """
 
 from __future__ import annotations
@@ -100,6 +103,11 @@ def enable_compilation_cache(folder: str | os.PathLike | None = None) -> Path | 
 MAX_PROGRAMS = 64
 """Stored programs kept (the most recently written); older ones are deleted."""
 
+SHIPPED = Path(__file__).resolve().parent / "shipped_programs"
+"""Stored programs traced ahead and shipped with jaxest's source (:mod:`jaxest.shipped`
+writes them), read where the cache folder lacks one. Their names hold the source's digest,
+so a program traced from other code is never used."""
+
 _programs: Path | None = None
 _loaded: dict[str, Program] = {}
 
@@ -111,21 +119,26 @@ def programs_dir() -> Path | None:
     return _programs
 
 
-@functools.lru_cache(maxsize=1)
-def _environment() -> str:
-    """What a stored program depends on besides its arguments: the jaxest source, the jax
+def environment() -> dict[str, Any]:
+    """What a stored program depends on besides jaxest's source and its arguments: the jax
     and jaxlib versions, float64, the backend and the device kind."""
     import jax
     import jax.lib  # jax.lib.__version__: the jaxlib that jax runs on
 
+    device = jax.devices()[0]
+    x64 = cast(Any, jax.config).jax_enable_x64  # a config option: not in jax's stubs
+    return {"jax": jax.__version__, "jaxlib": jax.lib.__version__, "x64": bool(x64),
+            "platform": device.platform, "device_kind": device.device_kind}
+
+
+@functools.lru_cache(maxsize=1)
+def _environment() -> str:
+    """:func:`environment` and a digest of the jaxest source, as one string."""
     root = Path(__file__).resolve().parent
     digest = hashlib.sha256()
     for f in sorted(root.rglob("*.py")):
         digest.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
-    device = jax.devices()[0]
-    x64 = cast(Any, jax.config).jax_enable_x64  # a config option: not in jax's stubs
-    return "|".join([digest.hexdigest(), jax.__version__, jax.lib.__version__,
-                     str(x64), device.platform, device.device_kind])
+    return "|".join([digest.hexdigest(), *map(str, environment().values())])
 
 
 def _write_whole(path: Path, data: bytes) -> None:
@@ -166,6 +179,50 @@ class Program(NamedTuple):
         return self.call(*args)
 
 
+def _flat(args: tuple) -> tuple[list, Any, str]:
+    """``args``' leaves on the device, their tree structure, and the program name (the
+    file's stem) of a program of ``args`` with ``key``."""
+    import jax
+
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    leaves = jax.device_put(leaves)  # not jnp.asarray, which compiles a program per leaf
+    return leaves, treedef, ";".join(f"{a.dtype}{a.shape}" for a in leaves)
+
+
+def program_name(args: tuple, key: str) -> str:
+    """The name (a file's stem) :func:`stored_program` gives the program of ``fn`` for
+    arguments shaped as ``args`` with ``key``, in this environment (jaxest's source, the jax
+    version, the backend)."""
+    _, treedef, shapes = _flat(args)
+    return hashlib.sha256("\n".join([key, str(treedef), shapes, _environment()])
+                          .encode()).hexdigest()[:40]
+
+
+def export_program(fn: Callable[..., tuple], args: tuple) -> bytearray:
+    """``fn`` traced and lowered for arguments shaped as ``args``, serialised (the bytes of a
+    stored program: a ``jax.export`` module of the flattened arguments)."""
+    import jax
+
+    leaves, treedef, _ = _flat(args)
+
+    def flat(*xs):
+        return tuple(fn(*jax.tree_util.tree_unflatten(treedef, xs)))
+
+    specs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in leaves]
+    return jax.export.export(jax.jit(flat))(*specs).serialize()
+
+
+def _read_program(path: Path):
+    import jax
+
+    if not path.is_file():
+        return None
+    try:
+        return jax.export.deserialize(bytearray(path.read_bytes()))
+    except Exception:  # noqa: BLE001  (truncated or foreign: build it again)
+        return None
+
+
 def stored_program(fn: Callable[..., tuple], args: tuple, key: str) -> Program | None:
     """``fn`` as a program stored on disk (see the module docstring), or None when no
     folder is turned on (:func:`programs_dir`).
@@ -174,33 +231,24 @@ def stored_program(fn: Callable[..., tuple], args: tuple, key: str) -> Program |
     choice is named by ``key`` (e.g. the estimator's configuration; fn's closure is not
     inspected). args: example arguments (shapes and dtypes are part of the key, values are
     not). Returns a :class:`Program` for arguments of the same structure and shapes, giving
-    ``fn(*args)``'s numbers (a tuple of arrays), from the stored program when one exists, else
-    from a new one that is stored for the next process.
+    ``fn(*args)``'s numbers (a tuple of arrays): the cache folder's stored program where it
+    has one, else the one shipped with jaxest (:data:`SHIPPED`), else a new one that is stored
+    in the folder for the next process.
     """
     import jax
 
     if _programs is None:
         return None
-    leaves, treedef = jax.tree_util.tree_flatten(args)
-    leaves = jax.device_put(leaves)  # not jnp.asarray, which compiles a program per leaf
-    shapes = ";".join(f"{a.dtype}{a.shape}" for a in leaves)
-    name = hashlib.sha256("\n".join([key, str(treedef), shapes, _environment()])
-                          .encode()).hexdigest()[:40]
+    name = program_name(args, key)
     if name in _loaded:
         return _loaded[name]
+    treedef = jax.tree_util.tree_structure(args)
     path = _programs / f"{name}.jaxprogram"
-    exported = None
-    if path.is_file():
-        try:
-            exported = jax.export.deserialize(bytearray(path.read_bytes()))
-        except Exception:  # noqa: BLE001  (truncated or foreign: build it again)
-            exported = None
+    exported = _read_program(path)
     if exported is None:
-        def flat(*xs):
-            return tuple(fn(*jax.tree_util.tree_unflatten(treedef, xs)))
-
-        specs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in leaves]
-        blob = jax.export.export(jax.jit(flat))(*specs).serialize()
+        exported = _read_program(SHIPPED / path.name)
+    if exported is None:
+        blob = export_program(fn, args)
         # run what the next process will load: the same module, hence the same XLA cache key
         exported = jax.export.deserialize(blob)
         try:

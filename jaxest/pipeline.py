@@ -228,13 +228,21 @@ def _filter_chunk(model, params, noise, belief, seg) -> tuple:
 _batch_chunk = jax.jit(_filter_chunk, static_argnums=0)
 
 
+def chunk_program(config: E.EstimatorConfig) -> tuple[Any, str]:
+    """``(fn, key)`` of the filter's chunk program for ``config``: ``fn(*args)`` is
+    :func:`_filter_chunk` of ``args = (params, noise, belief, seg)`` (e.g.
+    :func:`chunk_arguments`), and ``key`` names its static choices for
+    :func:`jaxest.cache.stored_program`."""
+    return functools.partial(_filter_chunk, _model(config)), f"pipeline.filter_chunk {config!r}"
+
+
 def _chunk_program(config: E.EstimatorConfig, args: tuple) -> cache.Program:
     """:func:`_filter_chunk` of ``args = (params, noise, belief, seg)``: the program stored
     on disk when the cache is on (:func:`jaxest.cache.stored_program`: no tracing in a later
     process), else the jit-compiled one."""
     model = _model(config)
-    stored = cache.stored_program(functools.partial(_filter_chunk, model), args,
-                                  key=f"pipeline.filter_chunk {config!r}")
+    fn, key = chunk_program(config)
+    stored = cache.stored_program(fn, args, key=key)
     return stored or cache.Program(lambda *a: _batch_chunk(model, *cache.committed(a)),
                                    lambda *a: _batch_chunk.lower(model, *cache.committed(a)))
 

@@ -37,7 +37,7 @@ LAYER_OF = {
     "jaxest.foxglove": "logs",
     # app: from logs to estimates, the commands, evaluation and plots
     **{f"jaxest.{m}": "app" for m in (
-        "pipeline", "outputs", "batch", "evaluation", "plots", "synthetic", "tables",
+        "pipeline", "outputs", "batch", "evaluation", "plots", "synthetic", "tables", "shipped",
         "__main__", "cli", "cli.__main__", "cli.common", "cli.interrupt", "cli.commands_filter",
         "cli.commands_sim")},
     # tuning: fitting through the filter (the design's own top-level package)

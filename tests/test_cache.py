@@ -102,6 +102,66 @@ def test_a_stored_program_is_traced_once_per_machine(monkeypatch, tmp_path):
     assert not list((tmp_path / "programs").glob(".tmp-*"))  # written whole, renamed
 
 
+def test_a_shipped_program_is_read_before_tracing(monkeypatch, tmp_path):
+    """A program missing from the cache folder is read from the programs shipped with the
+    source (:data:`jaxest.cache.SHIPPED`) instead of traced, and nothing is written; one
+    the shipped folder lacks, or cannot read, is traced and stored in the cache folder."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    traced = []
+
+    def fn(x):
+        traced.append(1)
+        return (jnp.cos(x) * 3.0,)
+
+    args = (jnp.linspace(0.0, 1.0, 4),)
+    ship = tmp_path / "shipped"
+    ship.mkdir()
+    name = cache.program_name(args, "s")
+    (ship / f"{name}.jaxprogram").write_bytes(bytes(cache.export_program(fn, args)))
+    assert len(traced) == 1
+    monkeypatch.setattr(cache, "SHIPPED", ship)
+    _fresh_store(monkeypatch, tmp_path / "programs")
+    other = (jnp.linspace(-2.0, 5.0, 4),)
+    np.testing.assert_array_equal(cache.stored_program(fn, args, key="s")(*other)[0],
+                                  jnp.cos(other[0]) * 3.0)
+    assert len(traced) == 1 and not (tmp_path / "programs").exists()
+    (ship / f"{name}.jaxprogram").write_bytes(b"damaged")
+    _fresh_store(monkeypatch, tmp_path / "programs")
+    cache.stored_program(fn, args, key="s")
+    assert len(traced) == 2
+    assert [p.name for p in (tmp_path / "programs").iterdir()] == [f"{name}.jaxprogram"]
+
+
+def test_the_shipped_programs_are_current_and_read_without_tracing(monkeypatch, tmp_path):
+    """Every program a fresh install's first commands run (:func:`jaxest.shipped.specs`) is
+    shipped for this source, and a process with an empty cache folder reads it: nothing is
+    traced or written. Fails after a change to jaxest's source until ``python -m
+    jaxest.shipped`` has traced them again."""
+    import json
+
+    from jaxest import shipped
+
+    manifest = json.loads((cache.SHIPPED / shipped.MANIFEST).read_text())
+    if manifest["environment"] != cache.environment():
+        pytest.skip(f"the shipped programs are for {manifest['environment']}, not "
+                    f"{cache.environment()}: unused here (a first run traces its programs)")
+    problems = shipped.stale()
+    assert not problems, ("the shipped programs are stale; run `python -m jaxest.shipped`:\n"
+                          + "\n".join(problems))
+    assert set(manifest["programs"]) == {p.name for p in cache.SHIPPED.glob("*.jaxprogram")}
+
+    def traced(fn, args):
+        raise AssertionError("traced a shipped program")
+
+    monkeypatch.setattr(cache, "export_program", traced)
+    _fresh_store(monkeypatch, tmp_path / "programs")
+    for spec in shipped.specs():
+        assert cache.stored_program(spec.fn, spec.args, key=spec.key) is not None, spec.what
+    assert not (tmp_path / "programs").exists()
+
+
 @pytest.mark.skipif(
     not os.environ.get("JAXEST_SLOW_TESTS"),
     reason="~70 s of compilation (the simulator twice); set JAXEST_SLOW_TESTS=1. By default "

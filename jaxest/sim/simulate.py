@@ -343,6 +343,22 @@ def simulate(
     )
 
 
+def scenario_program(
+    name: str, seed: int = 0, duration: float = 10.0, *, sensors: SensorParams | None = None,
+    dt: float = 0.002, substeps: int = 4,
+) -> tuple[Callable[..., Any], tuple, str]:
+    """What :func:`simulate_scenario` runs, as ``(fn, args, key)``: ``fn(*args)`` is the
+    run's :class:`SimLog` fields, and ``key`` names the static choices of its stored
+    program (:func:`jaxest.cache.stored_program`). The scenario and seed are data, so one
+    program serves every scenario of the same duration."""
+    gait, dist = scenario(name)
+    T = int(round(duration / dt))
+    sensors = SensorParams() if sensors is None else sensors
+    args = (jax.random.PRNGKey(seed), gait, dist, sensors)
+    return (partial(simulate, T=T, dt=dt, substeps=substeps), args,
+            f"simulate T={T} dt={dt} substeps={substeps}")
+
+
 def simulate_scenario(
     name: str, seed: int = 0, duration: float = 10.0, *, sensors: SensorParams | None = None,
     dt: float = 0.002, substeps: int = 4, traced: Callable[[], None] | None = None,
@@ -353,13 +369,10 @@ def simulate_scenario(
     compilation cache is on, else before it runs), while XLA has still to compile it: e.g. to
     start other Python work in a thread that then does not contend with the tracing for the
     interpreter (XLA's compilation releases it)."""
-    gait, dist = scenario(name)
-    T = int(round(duration / dt))
-    sensors = SensorParams() if sensors is None else sensors
-    args = (jax.random.PRNGKey(seed), gait, dist, sensors)
-    run = partial(simulate, T=T, dt=dt, substeps=substeps)
+    run, args, key = scenario_program(name, seed, duration, sensors=sensors, dt=dt,
+                                      substeps=substeps)
     # the stored program where the command line turned it on: no tracing in a later process
-    stored = cache.stored_program(run, args, key=f"simulate T={T} dt={dt} substeps={substeps}")
+    stored = cache.stored_program(run, args, key=key)
     if traced is not None:
         traced()
     return SimLog(*stored(*args)) if stored else run(*args)
