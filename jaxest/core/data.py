@@ -79,14 +79,18 @@ def stack_steps_host(logs: Sequence[Steps], length: int | None = None
     if T < lengths.max():
         raise ValueError(f"length={T} is shorter than the longest log ({lengths.max()} steps)")
 
-    def pad(s: Steps) -> Steps:  # on the host: no XLA program per leaf and length
-        n = s.z.shape[0]
-        idx = np.concatenate([np.arange(n), np.full((T - n,), n - 1)])
-        padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], s)
-        return padded._replace(mask=padded.mask & (np.arange(T) < n)[:, None])
+    def stacked(*leaves) -> np.ndarray:  # one copy, on the host: no XLA program per leaf
+        first = np.asarray(leaves[0])
+        out = np.empty((len(leaves), T) + first.shape[1:], first.dtype)
+        for b, a in enumerate(leaves):
+            a = np.asarray(a)
+            n = a.shape[0]
+            out[b, :n] = a
+            out[b, n:] = a[n - 1]  # the last row repeated
+        return out
 
-    padded = [pad(s) for s in logs]
-    return jax.tree_util.tree_map(lambda *a: np.stack(a), *padded), lengths
+    batch = jax.tree_util.tree_map(stacked, *logs)
+    return batch._replace(mask=batch.mask & (np.arange(T) < lengths[:, None])[..., None]), lengths
 
 
 def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:

@@ -163,6 +163,12 @@ def test_stack_steps_padding_changes_nothing():
             for i, T in enumerate((30, 45, 20))]
     batch, lengths = stack_steps(logs, length=50)
     assert batch.z.shape == (3, 50, 3)
+    for i, s in enumerate(logs):  # each log, then its last row repeated with no measurement
+        T = s.z.shape[0]
+        for got, want in zip(jax.tree_util.tree_leaves(batch), jax.tree_util.tree_leaves(s)):
+            np.testing.assert_array_equal(got[i, :T], want)
+            np.testing.assert_array_equal(got[i, T:], np.broadcast_to(want[-1], got[i, T:].shape)
+                                          if got.dtype != bool else np.zeros_like(got[i, T:]))
     res = jax.vmap(filter, in_axes=(None, None, None, None, 0))(
         ex.LINEAR_MODEL, params, noise, prior, batch)
     for i, s in enumerate(logs):
