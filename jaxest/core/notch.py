@@ -117,7 +117,9 @@ def find_resonances(x: np.ndarray, fs: float, config: NotchConfig = NotchConfig(
     """Narrow spectral peaks of one channel ``x`` (N,) sampled at ``fs`` [Hz].
 
     Returns the resonances, most prominent first (at most ``config.max_peaks``); none for a
-    white or smooth signal, or one too short (fewer than 128 samples). The spectral resolution
+    white or smooth signal, or one too short (fewer than 128 samples). The search runs from
+    ``config.fmin`` up to 0.49 ``fs``: a mode above the Nyquist frequency shows aliased below
+    it, up to next to it (a 52 Hz mode at 48 Hz in a 100 Hz IMU). The spectral resolution
     is ``config.resolution``, coarser for logs shorter than ``4 fs / resolution`` samples.
     """
     x = np.asarray(x, float)
@@ -133,7 +135,7 @@ def find_resonances(x: np.ndarray, fs: float, config: NotchConfig = NotchConfig(
         return ()
     logp = np.log(np.maximum(p, np.max(p) * 1e-300))
     floor = dsp.running_median(logp, max(9, int(round(6.0 / df)) | 1))
-    search = (f >= config.fmin) & (f <= 0.45 * fs)
+    search = (f >= config.fmin) & (f <= 0.49 * fs)
     peaks = [k for k in dsp.local_maxima(logp)
              if search[k] and logp[k] - floor[k] > np.log(config.prominence)]
     if not peaks:

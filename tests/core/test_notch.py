@@ -34,6 +34,21 @@ def test_finds_the_tones_of_a_noisy_signal_and_nothing_in_white_noise(seed):
     assert N.find_resonances(noise[:50], FS) == ()  # too short to resolve anything
 
 
+def test_a_mode_aliased_next_to_nyquist_is_found_and_removed():
+    """A 100 Hz IMU sees a 52 Hz structural mode at 48 Hz, 0.48 of its rate (the search
+    stopped at 0.45 and missed it); the notch there removes it and passes the gait."""
+    rng = np.random.default_rng(3)
+    fs = 100.0
+    t = np.arange(2000) / fs  # 20 s
+    gait = 0.3 * np.sin(2 * np.pi * 1.1 * t)
+    x = gait + 0.005 * rng.normal(size=t.size) + tones(t, (18.0, 31.0, 48.0), 0.02, rng)
+    found = N.find_resonances(x, fs)
+    assert sorted(round(n.frequency) for n in found) == [18, 31, 48]
+    late = t > 2.0
+    y = N.notch_signal(x, t, found)
+    assert np.sqrt(np.mean((y - gait)[late] ** 2)) < 0.01  # the noise's 0.005 and the delay
+
+
 def test_a_notch_removes_its_tone_passes_a_constant_and_delays_the_gait_by_about_a_ms():
     rng = np.random.default_rng(0)
     t = np.arange(1600) / FS
