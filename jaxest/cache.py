@@ -180,8 +180,8 @@ class Program(NamedTuple):
 
 
 def _flat(args: tuple) -> tuple[list, Any, str]:
-    """``args``' leaves on the device, their tree structure, and the program name (the
-    file's stem) of a program of ``args`` with ``key``."""
+    """``args``' leaves on the device, their tree structure, and their dtypes and shapes as
+    one string (part of a program's name)."""
     import jax
 
     leaves, treedef = jax.tree_util.tree_flatten(args)
@@ -190,9 +190,9 @@ def _flat(args: tuple) -> tuple[list, Any, str]:
 
 
 def program_name(args: tuple, key: str) -> str:
-    """The name (a file's stem) :func:`stored_program` gives the program of ``fn`` for
-    arguments shaped as ``args`` with ``key``, in this environment (jaxest's source, the jax
-    version, the backend)."""
+    """The name (a file's stem) :func:`stored_program` gives a program with ``key`` for
+    arguments shaped as ``args``, in this environment (jaxest's source, the jax version, the
+    backend)."""
     _, treedef, shapes = _flat(args)
     return hashlib.sha256("\n".join([key, str(treedef), shapes, _environment()])
                           .encode()).hexdigest()[:40]

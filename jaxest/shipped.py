@@ -3,10 +3,10 @@ neither traces nor lowers them.
 
 A process that finds a program neither in the cache folder nor here traces it: about 3.4 s
 of a first ``jaxest filter`` (tracing 2.8 s, lowering 0.6 s, on the 2-core machine) and
-2.8 s of the simulator in ``jaxest demo``. XLA still compiles the program on the user's
-machine (an executable is specific to its CPU); only the portable ``jax.export`` module is
-shipped, in :data:`jaxest.cache.SHIPPED` (``jaxest/shipped_programs/``), with a manifest
-naming the environment it was traced in.
+1.8 s of the simulator in ``jaxest demo`` (1.1 s and 0.6 s). XLA still compiles the program
+on the user's machine (an executable is specific to its CPU); only the portable
+``jax.export`` module is shipped, in :data:`jaxest.cache.SHIPPED`
+(``jaxest/shipped_programs/``), with a manifest naming the environment it was traced in.
 
 A program's file name is :func:`jaxest.cache.program_name`: a digest of its key, its
 arguments' shapes, jaxest's source, the jax and jaxlib versions and the backend. A program
@@ -15,7 +15,7 @@ changes every name, so the programs are traced again with::
 
     python -m jaxest.shipped
 
-(about 20 s; ``tests/test_cache.py`` fails, naming this command, while they are stale).
+(about 12 s; ``tests/test_cache.py`` fails, naming this command, while they are stale).
 What is shipped (:func:`specs`): the filter's chunk program of each named estimator for one
 log (``jaxest filter``, ``evaluate``, ``demo``, :func:`jaxest.filter_log`), and the simulator
 for the demo's 6 s and ``jaxest simulate``'s 10 s (any scenario and seed), all on the CPU.
