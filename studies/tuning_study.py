@@ -49,7 +49,7 @@ import numpy as np
 import jaxest  # noqa: F401  (float64)
 from jaxest import evaluation, io, pipeline, synthetic
 from jaxest.biped import estimator as E
-from tuning.cli import TuneOptions, parse_uncertainty, tune_command
+from tuning.cli import GRADIENTS, TuneOptions, parse_uncertainty, tune_command
 
 TRAIN: tuple[tuple[str, int], ...] = (
     ("walk", 101), ("step_in_place", 103), ("curve", 104), ("push_x_50", 105),
@@ -215,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--objectives", default="truth,nll")
     ap.add_argument("--model-params", default="c_cont,d_cont",
                     help="model parameters fitted as multipliers too ('' for Q and R only)")
-    ap.add_argument("--gradient", default="exact", choices=("exact", "frozen"),
+    ap.add_argument("--gradient", default="exact", choices=GRADIENTS,
                     help="the fits' gradient: exact, or with the EKF's Jacobians held fixed "
                          "(jaxest tune --gradient frozen)")
     ap.add_argument("--fit-r", default="auto",

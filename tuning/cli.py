@@ -14,7 +14,7 @@ import logging
 import os
 import sys
 import time
-from typing import Mapping, NamedTuple, Sequence
+from typing import Mapping, NamedTuple, Sequence, cast
 
 import jax
 import numpy as np
@@ -169,18 +169,24 @@ def log_batch(logs, steps, params, remat_chunk: int | None, need_truth: bool,
                         length=T)
 
 
+def _remat_problem(chunk) -> str | None:
+    """What is wrong with a ``remat_chunk`` option ("auto", None or a number of steps), or
+    None."""
+    if chunk == "auto" or chunk is None:
+        return None
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 0:
+        return f"--remat-chunk must be a number of steps (0: never), got {chunk!r}"
+    return None
+
+
 def _remat_chunk(o: "TuneOptions", steps: Sequence) -> int | None:
-    """``o.remat_chunk`` resolved for the training logs' steps: "auto" by
-    :func:`auto_remat_chunk` for one minibatch (the gradient runs over one at a time), 0 as
-    None; ValueError for anything but a number of steps."""
-    chunk = o.remat_chunk
-    if chunk == "auto":
+    """``o.remat_chunk`` (checked by :func:`_remat_problem`) resolved for the training logs'
+    steps: "auto" by :func:`auto_remat_chunk` for one minibatch (the gradient runs over one
+    at a time), 0 as None."""
+    if o.remat_chunk == "auto":
         per_batch = min(o.batch_size or len(steps), len(steps))
         return auto_remat_chunk(per_batch, max(int(s.z.shape[0]) for s in steps))
-    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int)
-                              or chunk < 0):
-        raise ValueError(f"--remat-chunk must be a number of steps (0: never), got {chunk!r}")
-    return chunk or None
+    return cast("int | None", o.remat_chunk) or None  # a number after _remat_problem
 
 
 class TuneOptions(NamedTuple):
@@ -298,7 +304,8 @@ def tune_command(
     choices = {"objective": OBJECTIVES, "gradient": GRADIENTS}
     wrong = [f"unknown {k} {getattr(o, k)!r}; use one of {', '.join(v)}"
              for k, v in choices.items() if getattr(o, k) not in v] + (
-        [] if logs else ["no training logs given"])
+        [] if logs else ["no training logs given"]) + [
+        m for m in [_remat_problem(o.remat_chunk)] if m]
     if wrong:
         _complain(f"error: {wrong[0]}")
         return 2
