@@ -109,7 +109,8 @@ class EstimatorConfig:
         extensions; with ``overrides`` (e.g. ``meas="ACC"``)."""
         base: dict[str, Any] = dict(meas="FULL", external_force=False, imu_notch=None,
                                     switch_height=False, terrain=False, sole="node",
-                                    pads_per_point=1.0, settled_prior=False)
+                                    pads_per_point=1.0, settled_prior=False,
+                                    theta=cls.theta._replace(confirm=True))
         base.update(overrides)
         return cls(**base)
 
@@ -196,8 +197,8 @@ def config_from_dict(d: dict) -> EstimatorConfig:
             continue
         v = d[f.name]
         if f.name == "theta":
-            if isinstance(v, dict):
-                v = ThetaConfig(**v)
+            if isinstance(v, dict):  # fields a file lacks (written before them): base's
+                v = base.theta._replace(**v)
             else:
                 v = base.theta._replace(theta=float(v), solver=d.get("solver", base.theta.solver))
         elif f.name == "imu_notch":

@@ -27,7 +27,8 @@ iteration to converge).
 
 Program size. Newton's method runs as one ``while_loop`` that evaluates the residual and
 its ``jacfwd`` once per trial point, the full Newton step and the line search's halvings
-alike, and the implicit derivative reuses the Jacobian of the point returned
+alike; a final step of length <= tol is applied without evaluating the model again, and
+the implicit derivative reuses the Jacobian of the last point evaluated
 (:func:`_implicit_point`). The compiled program therefore holds one copy of the model's
 dynamics with its Jacobian (two for the unrolled linearly implicit step); the second
 derivatives that a gradient through the filter needs are traced only where one is taken
@@ -67,6 +68,13 @@ class ThetaConfig(NamedTuple):
     line_search: Newton only; the number of step halvings tried per iteration when the full
     step does not lower the residual (0 = plain Newton). Contact laws that switch within a
     fraction of a millimetre make plain Newton cycle; backtracking restores convergence.
+
+    confirm: Newton only; evaluate the model and its Jacobian once more at the point a final
+    step (<= tol) reaches, and stop only there, as jaxest's solver did until 2026-12-25. By
+    default that step is applied unevaluated (:func:`_newton`), which saves one pass in four
+    on the biped; the returned point is the same, the Jacobian the implicit derivative uses
+    is that of the point a step <= tol before it. The thesis's configuration keeps
+    ``confirm=True``, so its estimates stay bit-identical to the earlier default's.
     """
 
     theta: float = 0.5
@@ -75,6 +83,7 @@ class ThetaConfig(NamedTuple):
     max_iter: int = 20
     linearization: LinearizationMode = "implicit"
     line_search: int = 4
+    confirm: bool = False
 
 
 def with_settings(cfg: ThetaConfig, theta: float | None = None,
@@ -92,7 +101,10 @@ class ThetaInfo(NamedTuple):
     converged:  () bool, last update norm <= tol (True for explicit Euler, and for every
                 finite step of the linearly implicit solver).
     step_norm:  () float, length of the last (full, undamped) update.
-    residual:   () float, ||G(x_{k+1})||_2, the defect of eq. 2.16 at the returned point.
+    residual:   () float, ||G||_2, the defect of eq. 2.16 at the last point the solver
+                evaluated: the returned point, or for Newton's method the one before it
+                when the final step (<= tol) was applied unevaluated (then an upper bound,
+                which that step shrinks quadratically).
     """
 
     iterations: Array
@@ -190,17 +202,23 @@ def _residual_norm(f_t, cfg, g, y, params, x, u, t, dt):
 def _newton(f_t, cfg: ThetaConfig, params, x, u, t, dt):
     """Newton's method with backtracking (``solver="newton"``) as one ``while_loop`` that
     evaluates the residual G and its Jacobian ``J = dG/dy`` once per trial point: the program
-    holds one copy of the model and its ``jacfwd``, and the Jacobian of the point returned is
-    the last one evaluated (the implicit derivative's, :func:`_implicit_point`). For
-    ``"linear"``, its first iteration, unrolled (two evaluations, no loop).
+    holds one copy of the model and its ``jacfwd``. For ``"linear"``, its first iteration,
+    unrolled (two evaluations, no loop).
 
     Each pass evaluates (G, J) at the trial point. The first trial, x_k, is always taken; a
     later one is taken when it lowers ||G||, or when it is the last of the halvings
-    (1, 1/2, ... of the Newton step). After a taken point the solve stops (max_iter
-    iterations, a Newton step of length <= tol, or NaN), else the next Newton step starts from
-    it. The iterates are those of :func:`_iteration`'s Newton ``advance``.
+    (1, 1/2, ... of the Newton step). From a taken point the next Newton step is solved; when
+    its length is <= tol it is applied without another evaluation and the solve stops (also
+    at max_iter iterations or NaN; with ``cfg.confirm`` the point it reaches is evaluated
+    first and the solve stops there), else the next trial starts from it. The final step's
+    evaluation would only have confirmed convergence: it was one pass in four on the biped.
+    The iterates are those of :func:`_iteration`'s Newton ``advance``.
 
-    Returns ``(y, J, iterations, step norm, residual norm)``.
+    Returns ``(y, J, iterations, step norm, residual norm)``: J and the residual are those of
+    the last point evaluated, which is the returned one unless the final step was applied
+    unevaluated; then they belong to the point before it, a step <= tol away (the residual,
+    which Newton's method shrinks quadratically, is then an upper bound of the returned
+    point's).
     """
     f0 = _old_rhs(f_t, cfg, params, x, u, t)
 
@@ -230,9 +248,14 @@ def _newton(f_t, cfg: ThetaConfig, params, x, u, t, dt):
         pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
         y, g, J, g_norm = pick(trial, y), pick(g_t, g), pick(J_t, J), pick(g_t_norm, g_norm)
         it, norm = pick(it + 1, it), pick(delta_norm, norm)
-        done = take & ((it >= cfg.max_iter) | (norm <= cfg.tol) | jnp.isnan(norm))
         step = -jnp.linalg.solve(J, g)  # the next Newton step, from the point just taken
-        delta, delta_norm = pick(step, delta), pick(jnp.linalg.norm(step), delta_norm)
+        step_norm = jnp.linalg.norm(step)
+        delta, delta_norm = pick(step, delta), pick(step_norm, delta_norm)
+        # a step within tol is applied unevaluated: converged (norm is its length)
+        final = take & (it < cfg.max_iter) & (step_norm <= cfg.tol) & (not cfg.confirm)
+        y, it, norm = jnp.where(final, y + step, y), jnp.where(final, it + 1, it), \
+            jnp.where(final, step_norm, norm)
+        done = take & ((it >= cfg.max_iter) | (norm <= cfg.tol) | jnp.isnan(norm))
         k = jnp.where(take, 0, k + 1)
         return (y, g, J, g_norm, delta, delta_norm, y + alphas[k] * delta, k, it, norm, done)
 
@@ -312,8 +335,9 @@ def _jvp_nonzero(fun, primals, tangents):
 def _implicit_point(f_t, theta, y, J, params, x, u, t, dt):
     """``y``, the solver's solution of G(y; params, x, u, t, dt) = 0 (eq. 2.16), as a function
     of the step's arguments, differentiated by the implicit function theorem:
-    ``dy = -J^{-1} (dG/dp) dp`` with ``J = dG/dy`` at y, which the solver passes in (its last
-    Jacobian: no second ``jacfwd`` of the model in the program). ``y`` and ``J`` come in
+    ``dy = -J^{-1} (dG/dp) dp`` with ``J = dG/dy``, which the solver passes in (its last
+    Jacobian, at y or a final Newton step <= tol before it: no second ``jacfwd`` of the model
+    in the program). ``y`` and ``J`` come in
     without derivatives of their own."""
     return y
 

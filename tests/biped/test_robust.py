@@ -55,6 +55,11 @@ def test_configurations_round_trip_and_old_files_mean_the_thesis():
               "pads_per_point": 2.0}
     del legacy["sole"]  # a tuned file of the robust estimator before the corners
     assert E.config_from_dict(legacy) == E.EstimatorConfig(sole="centre", pads_per_point=2.0)
+    for cfg in (E.EstimatorConfig(), E.EstimatorConfig.thesis()):  # before ThetaConfig.confirm
+        d = E.config_to_dict(cfg)
+        del d["theta"]["confirm"]
+        assert E.config_from_dict(d) == cfg
+    assert E.EstimatorConfig.thesis().theta.confirm and not E.EstimatorConfig().theta.confirm
 
 
 def test_noise_gain_scales_the_process_noise_per_step():

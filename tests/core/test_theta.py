@@ -176,6 +176,40 @@ def test_newton_with_backtracking_converges_where_plain_newton_cycles():
                                    rtol=1e-6, atol=1e-15)
 
 
+def test_newton_evaluates_the_model_once_per_iteration():
+    """The final Newton step (<= tol) is applied without evaluating the model at its end
+    point: a solve of k iterations runs k passes of the model and its Jacobian (it ran k + 1,
+    the last only confirming convergence), and returns the same point as the iteration that
+    evaluates it."""
+    calls = []
+
+    def counted(p, x, u, t):
+        jax.debug.callback(lambda v: calls.append(np.asarray(v)), x)
+        return pendulum_rhs(p, x, u, t)
+
+    args = (jnp.asarray(9.81), jnp.array([0.9, -2.0]), 0.0, 0.0, 0.05)
+    for theta in (0.5, 1.0):
+        cfg = ThetaConfig(theta=theta, tol=1e-12)
+        calls.clear()
+        y, info = jax.jit(lambda *a: theta_step(counted, *a, cfg))(*args)
+        jax.effects_barrier()
+        it = int(info.iterations)
+        assert it >= 3 and bool(info.converged) and float(info.step_norm) <= 1e-12
+        # theta < 1 evaluates f(x_k) once more, outside the loop
+        assert len(calls) == it + (theta < 1.0), (theta, it, len(calls))
+        y_ref, info_ref = theta_step(pendulum_rhs, *args, cfg._replace(linearization="unrolled"))
+        assert int(info_ref.iterations) == it
+        np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-15)
+        # the residual reported is that of the point before the final step: an upper bound
+        assert float(info.residual) >= float(info_ref.residual)
+        calls.clear()  # confirm=True (the thesis's configuration): that point is evaluated
+        y_c, info_c = jax.jit(lambda *a: theta_step(counted, *a, cfg._replace(confirm=True)))(
+            *args)
+        jax.effects_barrier()
+        assert int(info_c.iterations) == it and len(calls) >= it + 1 + (theta < 1.0)
+        np.testing.assert_array_equal(y_c, y)
+
+
 @pytest.mark.parametrize("theta", [0.5, 1.0])
 def test_second_derivatives_of_the_implicit_step_match_finite_differences(theta):
     """The filter's gradient differentiates A = dy/dx again: the derivative of the solver's
