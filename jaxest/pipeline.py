@@ -256,9 +256,9 @@ _batch_prior = jax.jit(jax.vmap(E.initial_belief))
 
 
 def _stack_batch(steps_list, params_list, length: int):
-    """Padded batch of Steps (B, length) on the host (numpy: the chunks are sliced from
-    it), stacked params and the priors (B, ...)."""
-    batch, _ = core_data.stack_steps_host(list(steps_list), length=length)
+    """The first ``length`` steps of a batch, padded (B, length) on the host (numpy), the
+    stacked params and the priors (B, ...)."""
+    batch = core_data.window_steps_host(list(steps_list), 0, length)
     params = jax.device_put(jax.tree_util.tree_map(lambda *a: np.stack(a), *params_list))
     return batch, params, _batch_prior(params, batch)
 
@@ -312,35 +312,41 @@ def estimate_steps(
     after each chunk if given. Every log
     gets per-step health flags and a summary (:mod:`jaxest.core.health`, thresholds
     ``health_config``); with ``config.reset`` a diverged filter restarts from the prior.
-    Memory: the filter holds one chunk of full covariances per log (chunk x n^2 floats);
-    smoothing keeps every chunk's full result on the host until the backward pass.
+    Memory: the padded batch is built one chunk at a time (from ``steps_list``), the filter
+    holds one chunk of full covariances per log (chunk x n^2 floats); smoothing keeps every
+    chunk's full result on the host until the backward pass.
     """
     model = _model(config)
     B = len(steps_list)
     lengths = [int(s.z.shape[0]) for s in steps_list]
     n_chunks = max(1, -(-max(lengths) // chunk))
-    batch, params, belief = _stack_batch(steps_list, params_list, n_chunks * chunk)
-    outs, fulls = [], []
+    # one chunk of the padded batch at a time: no padded copy of the whole logs
+    segment = lambda c: core_data.window_steps_host(  # noqa: E731
+        steps_list, c * chunk, chunk)
+    first, params, belief = _stack_batch(steps_list, params_list, chunk)
+    cols: list[np.ndarray] = []  # the lean outputs (B, n_chunks * chunk, ...), filled per chunk
+    fulls = []
     if progress is not None:  # before the first chunk, which compiles on first use
         progress(0, n_chunks * (2 if smooth else 1))
-    segment = lambda c: jax.tree_util.tree_map(  # noqa: E731
-        lambda a: a[:, c * chunk:(c + 1) * chunk], batch)
-    run = None if smooth else _chunk_program(config, (params, noise, belief, segment(0)))
+    run = None if smooth else _chunk_program(config, (params, noise, belief, first))
     for c in range(n_chunks):
-        seg = segment(c)
+        seg = first if c == 0 else segment(c)
         if smooth:
             res = _batch_filter(model, *cache.committed((params, noise, belief, seg)))
             belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
-            outs.append(jax.device_get(_batch_lean(res, seg, params.gamma)))
+            lean = jax.device_get(_batch_lean(res, seg, params.gamma))
             fulls.append(jax.device_get(res))
         else:
             assert run is not None  # built above when not smoothing
             *lean, last_mean, last_cov = run(params, noise, belief, seg)
             belief = Gaussian(last_mean, last_cov)
-            outs.append(jax.device_get(tuple(lean)))
+            lean = jax.device_get(tuple(lean))
+        if not cols:
+            cols = [np.empty((B, n_chunks * chunk) + a.shape[2:], a.dtype) for a in lean]
+        for col, a in zip(cols, lean):
+            col[:, c * chunk:(c + 1) * chunk] = a
         if progress is not None:
             progress(c + 1, n_chunks * (2 if smooth else 1))
-    cols = [np.concatenate([o[i] for o in outs], axis=1) for i in range(len(outs[0]))]
 
     sm_mean = sm_diag = None
     if smooth:

@@ -78,19 +78,30 @@ def stack_steps_host(logs: Sequence[Steps], length: int | None = None
     T = int(lengths.max()) if length is None else int(length)
     if T < lengths.max():
         raise ValueError(f"length={T} is shorter than the longest log ({lengths.max()} steps)")
+    return window_steps_host(logs, 0, T), lengths
+
+
+def window_steps_host(logs: Sequence[Steps], start: int, length: int) -> Steps:
+    """Rows ``start .. start + length`` of every log as one batch (B, length, ...) on the
+    host (numpy), as :func:`stack_steps` pads them: a row past a log's end repeats its last
+    row with every mask False. One time chunk of a batch without the padded copy of whole
+    logs, which a 10-minute log would make 400 MB large."""
+    lengths = np.array([s.z.shape[0] for s in logs])
 
     def stacked(*leaves) -> np.ndarray:  # one copy, on the host: no XLA program per leaf
         first = np.asarray(leaves[0])
-        out = np.empty((len(leaves), T) + first.shape[1:], first.dtype)
+        out = np.empty((len(leaves), length) + first.shape[1:], first.dtype)
         for b, a in enumerate(leaves):
             a = np.asarray(a)
             n = a.shape[0]
-            out[b, :n] = a
-            out[b, n:] = a[n - 1]  # the last row repeated
+            real = max(0, min(n - start, length))
+            out[b, :real] = a[start:start + real]
+            out[b, real:] = a[n - 1]  # the last row repeated
         return out
 
     batch = jax.tree_util.tree_map(stacked, *logs)
-    return batch._replace(mask=batch.mask & (np.arange(T) < lengths[:, None])[..., None]), lengths
+    valid = (start + np.arange(length))[None, :] < lengths[:, None]
+    return batch._replace(mask=batch.mask & valid[..., None])
 
 
 def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:

@@ -19,6 +19,7 @@ from jaxest.core import (
     stack_steps,
     update,
 )
+from jaxest.core.data import stack_steps_host, window_steps_host
 
 
 def central_jacobian(fun, x, eps=1e-6):
@@ -177,6 +178,21 @@ def test_stack_steps_padding_changes_nothing():
         np.testing.assert_allclose(res.filtered.mean[i, :T], single.filtered.mean, rtol=1e-12)
         np.testing.assert_allclose(res.total_log_likelihood[i], single.total_log_likelihood,
                                    rtol=1e-12)
+
+
+def test_windows_of_a_batch_are_its_chunks():
+    """``window_steps_host`` (one time chunk of a padded batch, as the pipeline builds its
+    chunks) gives the chunks of ``stack_steps_host``'s padded batch, windows past a log's end
+    included."""
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(7), n=4, m=3, p=2)
+    logs = [ex.simulate_linear(jax.random.PRNGKey(10 + i), params, noise, prior, T=T)[0]
+            for i, T in enumerate((30, 45, 20))]
+    whole, _ = stack_steps_host(logs, length=64)
+    for start in range(0, 64, 16):
+        window = window_steps_host(logs, start, 16)
+        for got, want in zip(jax.tree_util.tree_leaves(window), jax.tree_util.tree_leaves(whole)):
+            assert got.shape == want[:, start:start + 16].shape
+            np.testing.assert_array_equal(got, want[:, start:start + 16])
 
 
 def test_prepare_update_builds_measurements_from_the_last_estimate():
