@@ -44,7 +44,9 @@ class BipedInput(NamedTuple):
     switch_shift: (2,) shift of T's origin in I before the switch [m] (zeros if none).
     switch_yaw:   () rotation of I about z at the switch [rad] (0 if none).
     imu:          :class:`ImuStep`.
-    x_prev, x_pred: (n,) filled in by the filter for ``acc_evaluation="previous"``.
+    x_prev, x_pred: (n,) filled in by the filter's ``prepare_update`` for
+                  ``acc_evaluation="previous"``; (0,) in the prepared data (they were
+                  zeros of (n,), 256 B of every step's 1.3 kB, never read).
     swing:        (2,) swing indicator of the right and left foot in [0, 1] (the planned
                   foot height over ``swing_height``, clipped): the gain of the terrain states'
                   random walk.
@@ -194,7 +196,6 @@ def _steps_arrays(layout: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSam
     uV = dyn.plane_input(plan, "V", right, left)
     uS = dyn.plane_input(plan, "S", right, left)
     T = rows.shape[0]
-    n = layout.n
     feet = jnp.stack([jnp.asarray(plan["right_foot_position"])[:, 2],
                       jnp.asarray(plan["left_foot_position"])[:, 2]], -1)
     u = BipedInput(
@@ -203,8 +204,8 @@ def _steps_arrays(layout: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSam
         switch_shift=jnp.asarray(plan["switch_shift"], jnp.float64),
         switch_yaw=jnp.asarray(plan["switch_yaw"], jnp.float64),
         imu=imu_step,
-        x_prev=jnp.zeros((T, n)),
-        x_pred=jnp.zeros((T, n)),
+        x_prev=jnp.zeros((T, 0)),  # no room in the data: the filter's prepare fills them
+        x_pred=jnp.zeros((T, 0)),
         swing=jnp.clip(feet / layout.swing_height, 0.0, 1.0),
     )
     z = jnp.zeros((T, layout.m))
