@@ -99,11 +99,22 @@ same compiled input program (:class:`~jaxest.biped.steps.StepsLayout`), so that 
 ``jaxest filter`` of a log with truth compiles it once."""
 
 
+def _raw_steps(log: io.Log):
+    return E.prepare_steps(log.plan(), log.imu(), log.imu_mask, log.t, log.dt,
+                           _REFERENCE_CONFIG, g=float(log.robot.get("g", 9.81)))
+
+
+def raw_imu(log: io.Log) -> tuple[np.ndarray, np.ndarray]:
+    """The raw IMU's inclinations and their rates (no notch, the sample held at every step),
+    each (T, 2) for the planes V, S [rad, rad/s]: the thesis configuration's inputs, from the
+    default estimator's input program."""
+    steps = _raw_steps(log)
+    return np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi)
+
+
 def reference(log: io.Log) -> Reference:
     """The trivial reference of a log (see the module docstring)."""
-    steps = E.prepare_steps(
-        log.plan(), log.imu(), log.imu_mask, log.t, log.dt,
-        _REFERENCE_CONFIG, g=float(log.robot.get("g", 9.81)))
+    steps = _raw_steps(log)
     phi, dphi = np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi)
     T = int(np.asarray(log.t).shape[0])
     odo = plan_odometry(log)

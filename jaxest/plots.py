@@ -56,8 +56,7 @@ def _draw(est_path, log, axes):
     """(figure, phase lags) of :func:`plot_estimate_figure`."""
     from matplotlib.figure import Figure
 
-    from jaxest import io, pipeline
-    from jaxest.biped import estimator as E
+    from jaxest import evaluation, io, pipeline
 
     topics = pipeline.read_topics(est_path, ["/estimate", "/smoothed"])
     if "/estimate" not in topics:
@@ -68,8 +67,7 @@ def _draw(est_path, log, axes):
         log = io.read_log(log)
     meas = None
     if log is not None:
-        steps = pipeline.steps_from_log(log, E.EstimatorConfig.thesis())  # the raw IMU
-        meas = (np.asarray(steps.u.imu.phi), np.asarray(steps.u.imu.dphi))
+        meas = evaluation.raw_imu(log)
     truth = log.truth if log is not None else None
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.002
 

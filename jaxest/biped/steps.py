@@ -166,13 +166,12 @@ class StepsLayout(NamedTuple):
     meas: Literal["FULL", "ACC", "IMU"]
     terrain: bool
     swing_height: float
-    n: int
     m: int
 
     @classmethod
     def of(cls, config: EstimatorConfig) -> "StepsLayout":
         return cls(config.imu_approximation, config.meas, config.terrain,
-                   float(config.swing_height), config.n, config.m)
+                   float(config.swing_height), config.m)
 
 
 def _steps_arrays(layout: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSample,
