@@ -379,15 +379,13 @@ def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str],
     bug, which must not stop the batch). The reader's warnings go to ``warn``."""
     model_kms = settings.config.model == "KMS"
     try:
-        lg = io.read_log(log, require_ft=model_kms)
+        lg = io.read_log(log, require_ft=model_kms, read_ft=model_kms)
     except (io.LogFormatError, OSError) as exc:
         return Outcome(str(log), str(target), "refused", str(exc), "", 0)
     except Exception as exc:  # noqa: BLE001  (a reader bug must not stop the batch)
         return Outcome(str(log), str(target), "failed",
                        f"{log}: error while reading ({type(exc).__name__}: {exc})", "", 0)
-    for w in lg.warnings:
-        if not model_kms and w.startswith("/ft/"):
-            continue  # the contact model does not use the force sensors
+    for w in lg.warnings:  # none of the force sensors' unless the model reads them
         warn(f"warning: {log.name}: {w}")
     try:
         source = pipeline.source_preset(lg, settings.preset)

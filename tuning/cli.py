@@ -100,7 +100,8 @@ def frozen_r_mask(m: int, components: Sequence[int] | None, fit_r: bool) -> np.n
 def read_logs(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
               need_truth: bool):
     """Read logs (LOG_FORMAT.md) for ``config``: (logs, preset names, Steps, params) per log."""
-    logs = [io.read_log(p, require_ft=config.model == "KMS", require_truth=need_truth)
+    kms = config.model == "KMS"
+    logs = [io.read_log(p, require_ft=kms, read_ft=kms, require_truth=need_truth)
             for p in paths]
     src = [pipeline.source_preset(lg, source) for lg in logs]
     steps = [pipeline.steps_from_log(lg, config) for lg in logs]

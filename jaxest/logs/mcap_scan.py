@@ -132,13 +132,15 @@ class _State(NamedTuple):
     last_t: dict[int, int]  # contract channel id -> log_time of its last decoded message
     decoders: dict[int, Callable]  # contract channel id -> its batch decoder
     metadata: dict[str, dict[str, str]]
+    skip: frozenset[str] = frozenset()  # contract topics only counted, not decoded
 
 
-def _scan(path: str) -> _Scan:
-    """One pass over the file: frame records, decode contract topics batch by batch."""
+def _scan(path: str, skip: frozenset[str] = frozenset()) -> _Scan:
+    """One pass over the file: frame records, decode contract topics batch by batch. The
+    topics in ``skip`` are counted like any other channel's, not decoded or checked."""
     from mcap.exceptions import McapError
 
-    st = _State(path, {}, {}, {}, {}, {}, {}, {}, {})
+    st = _State(path, {}, {}, {}, {}, {}, {}, {}, {}, frozenset(skip))
     in_summary = False
     size = os.path.getsize(path)
     with open(path, "rb") as f:
@@ -212,7 +214,7 @@ def _on_channel(st: _State, ch: Any) -> None:
         return
     st.channels[ch.id] = ch
     st.counts[ch.id] = 0
-    if ch.topic in _SPECS:
+    if ch.topic in _SPECS and ch.topic not in st.skip:
         st.pend[ch.id] = [[], [], False]
         st.blocks[ch.id] = []
 

@@ -179,13 +179,13 @@ def _log_meta(path: str, meta: Mapping[str, str] | None) -> tuple[str | None, st
     return source, meta.get("scenario")
 
 
-def _scan_without_gc(path: str) -> _Scan:
+def _scan_without_gc(path: str, skip: frozenset[str] = frozenset()) -> _Scan:
     """:func:`~jaxest.logs.mcap_scan._scan` with the cyclic GC off: the millions of
     short-lived JSON containers of a long log would cost it ~40 %."""
     gc_was_on = gc.isenabled()
     gc.disable()
     try:
-        return _scan(path)
+        return _scan(path, skip)
     finally:
         if gc_was_on:
             gc.enable()
@@ -250,6 +250,7 @@ def read_log(
     require_ft: bool = False,
     require_truth: bool = False,
     limits: Mapping[str, Mapping[str, float]] | None = None,
+    read_ft: bool = True,
 ) -> Log:
     """Read a LOG_FORMAT.md input log and align it to the plan steps.
 
@@ -261,6 +262,11 @@ def read_log(
         limits: plausibility limits of sensor samples, ``{topic: {field: limit}}`` (default
             :data:`SENSOR_LIMITS`; ``{}`` accepts every finite value). Samples beyond them are
             skipped and counted in :attr:`Log.implausible`.
+        read_ft: False leaves ``/ft/right`` and ``/ft/left`` undecoded (counted in
+            :attr:`Log.topics` where present; their samples NaN and masks all False, as for
+            an absent topic, with no warning and no check of their messages): for the contact
+            model (KON), which does not use them. They were 1.2 of the 1.6 million messages
+            of a 10-minute log with wrenches at 1 kHz.
 
     A required topic (``/plan``, ``/imu``, and the ones ``require_*`` names) must have at least
     one usable sample. Plan gaps and sensor dropouts (:data:`DROPOUT_S`) are not errors; they
@@ -277,7 +283,10 @@ def read_log(
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise FileNotFoundError(path)
-    scan = _scan_without_gc(path)
+    if require_ft and not read_ft:
+        raise ValueError("require_ft=True needs read_ft=True")
+    unread = frozenset() if read_ft else frozenset(("/ft/right", "/ft/left"))
+    scan = _scan_without_gc(path, unread)
     warnings: list[str] = []
 
     required = ["/plan", "/imu"] + (["/ft/right", "/ft/left"] if require_ft else [])
@@ -299,6 +308,10 @@ def read_log(
     truth = None
     for topic in _SENSOR_TOPICS:
         spec = _SPECS[topic]
+        if topic in unread:
+            out.update(_absent(spec, T))
+            skipped[topic] = merged[topic] = dropped[topic] = implausible[topic] = 0
+            continue
         if topic not in present:
             if topic == "/truth":
                 continue

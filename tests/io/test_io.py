@@ -603,6 +603,29 @@ def test_bad_sensor_message(tmp_path, topic, message, field, needle):
     check_error(ei.value, p, topic, 1, topics[topic][1][0], field)
 
 
+def test_force_sensors_left_unread(tmp_path):
+    """``read_ft=False`` (the contact model's runs) neither decodes nor checks /ft/right and
+    /ft/left: a broken wrench message no longer refuses the log, their masks are all False
+    as for absent topics, with no warning, and everything else is what a full read gives."""
+    topics = _with(basic_topics(10, truth=True), "/ft/right", 1,
+                   wrench_msg(1, force=[1.0, "x", 3.0]))
+    bad = write_raw(tmp_path / "bad_ft.mcap", topics)
+    with pytest.raises(LogFormatError, match="not a number"):
+        jio.read_log(bad)
+    log = jio.read_log(bad, read_ft=False)
+    assert not log.ft_right_mask.any() and not log.ft_left_mask.any()
+    assert np.isnan(log.ft_right_force).all() and not log.warnings
+    assert "/ft/right" in log.topics and "/ft/left" in log.topics  # present in the file
+    good = write_raw(tmp_path / "good.mcap", basic_topics(10, truth=True))
+    full, lean = jio.read_log(good), jio.read_log(good, read_ft=False)
+    assert full.ft_right_mask.all()
+    for name in ("t_ns", "imu_mask", "imu_angular_velocity", "com_position", "switch"):
+        np.testing.assert_array_equal(getattr(lean, name), getattr(full, name))
+    np.testing.assert_array_equal(lean.truth.x_V, full.truth.x_V)
+    with pytest.raises(ValueError, match="read_ft"):
+        jio.read_log(good, require_ft=True, read_ft=False)
+
+
 @pytest.mark.parametrize("what", ["duplicated", "decreasing"])
 def test_non_increasing_log_time(tmp_path, what):
     topics = basic_topics(10)
