@@ -320,9 +320,6 @@ def estimate_steps(
     B = len(steps_list)
     lengths = [int(s.z.shape[0]) for s in steps_list]
     n_chunks = max(1, -(-max(lengths) // chunk))
-    # one chunk of the padded batch at a time: no padded copy of the whole logs
-    segment = lambda c: core_data.window_steps_host(  # noqa: E731
-        steps_list, c * chunk, chunk)
     first, params, belief = _stack_batch(steps_list, params_list, chunk)
     cols: list[np.ndarray] = []  # the lean outputs (B, n_chunks * chunk, ...), filled per chunk
     fulls = []
@@ -330,7 +327,8 @@ def estimate_steps(
         progress(0, n_chunks * (2 if smooth else 1))
     run = None if smooth else _chunk_program(config, (params, noise, belief, first))
     for c in range(n_chunks):
-        seg = first if c == 0 else segment(c)
+        # one chunk of the padded batch at a time: no padded copy of the whole logs
+        seg = first if c == 0 else core_data.window_steps_host(steps_list, c * chunk, chunk)
         if smooth:
             res = _batch_filter(model, *cache.committed((params, noise, belief, seg)))
             belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
