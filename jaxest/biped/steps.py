@@ -45,8 +45,7 @@ class BipedInput(NamedTuple):
     switch_yaw:   () rotation of I about z at the switch [rad] (0 if none).
     imu:          :class:`ImuStep`.
     x_prev, x_pred: (n,) filled in by the filter's ``prepare_update`` for
-                  ``acc_evaluation="previous"``; (0,) in the prepared data (they were
-                  zeros of (n,), 256 B of every step's 1.3 kB, never read).
+                  ``acc_evaluation="previous"``, the only reader; (0,) in the prepared data.
     swing:        (2,) swing indicator of the right and left foot in [0, 1] (the planned
                   foot height over ``swing_height``, clipped): the gain of the terrain states'
                   random walk.
