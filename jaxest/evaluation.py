@@ -123,12 +123,27 @@ def reference(log: io.Log) -> Reference:
     x[:, 6], x[:, 9] = phi[:, 1], dphi[:, 1]
     x[:, 8], x[:, 2] = odo[:, 0], odo[:, 1]
     com, vcom = _com_of_states(x, steps.u, 0.5)
-    return Reference(x, np.asarray(com), np.asarray(vcom))
+    return Reference(x, com, vcom)
+
+
+_BLOCK = 1024  # _com_of_states runs on lengths rounded up to whole blocks: one program
+
+
+def _com_of_states(x: np.ndarray, u, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The COM position and velocity (T, 3) in I of states x (T, 12) under inputs u (T, ...),
+    computed over the length rounded up to a whole block (the last row repeated), so that
+    logs of every length share a compiled program (it was one per length, 0.1-0.15 s each)."""
+    T = x.shape[0]
+    pad = -T % _BLOCK
+    x, u = jax.tree_util.tree_map(
+        lambda a: np.pad(np.asarray(a), [(0, pad)] + [(0, 0)] * (np.ndim(a) - 1), mode="edge"),
+        (x, u))
+    com, vcom = jax.device_get(_com_program(x, u, gamma))
+    return com[:T], vcom[:T]
 
 
 @jax.jit
-def _com_of_states(x, u, gamma):
-    """The COM position and velocity (T, 3) in I of states x (T, 12) under inputs u."""
+def _com_program(x, u, gamma):
     return jax.vmap(lambda xx, uu: E.com_estimate(xx, uu, gamma))(x, u)
 
 

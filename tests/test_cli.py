@@ -5,6 +5,7 @@ import json
 import logging
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -310,6 +311,15 @@ def test_the_truth_reference_reuses_the_estimators_input_program(short_logs):
     np.testing.assert_array_equal(ref.x[:, [0, 6]], np.asarray(raw.u.imu.phi))
     np.testing.assert_allclose(ref.x[:, [3, 9]], np.asarray(raw.u.imu.dphi), rtol=1e-12,
                                atol=1e-15)
+    # the COM of a log of another length (within the same 1024-step block): no new program
+    steps = pipeline.steps_from_log(log, E.EstimatorConfig())
+    T = ref.x.shape[0] - 7
+    short = jax.tree_util.tree_map(lambda a: np.asarray(a)[:T], steps.u)
+    with _compile_log() as compiled:
+        com, vcom = evaluation._com_of_states(ref.x[:T], short, 0.5)
+    assert not [m for m in compiled if "XLA compilation" in m], compiled
+    np.testing.assert_array_equal(com, ref.com[:T])
+    np.testing.assert_array_equal(vcom, ref.vcom[:T])
 
 
 def _estimate_metadata(path) -> dict:
