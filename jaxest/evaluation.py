@@ -29,6 +29,7 @@ import numpy as np
 
 from jaxest import io
 from jaxest.biped import estimator as E
+from jaxest.core.data import pad_rows_host
 
 PLANE_STATES: tuple[str, ...] = ("phi_V", "z_V", "y_V", "dphi_V", "dz_V", "dy_V",
                                  "phi_S", "z_S", "x_S", "dphi_S", "dz_S", "dx_S")
@@ -134,11 +135,7 @@ def _com_of_states(x: np.ndarray, u, gamma: float) -> tuple[np.ndarray, np.ndarr
     computed over the length rounded up to a whole block (the last row repeated), so that
     logs of every length share a compiled program (it was one per length, 0.1-0.15 s each)."""
     T = x.shape[0]
-    pad = -T % _BLOCK
-    x, u = jax.tree_util.tree_map(
-        lambda a: np.pad(np.asarray(a), [(0, pad)] + [(0, 0)] * (np.ndim(a) - 1), mode="edge"),
-        (x, u))
-    com, vcom = jax.device_get(_com_program(x, u, gamma))
+    com, vcom = jax.device_get(_com_program(*pad_rows_host((x, u), _BLOCK), gamma))
     return com[:T], vcom[:T]
 
 

@@ -17,7 +17,7 @@ import jaxest  # noqa: F401  (float64)
 from jaxest.biped import dynamics as dyn
 from jaxest.biped import imu as imu_mod
 from jaxest.biped.config import EstimatorConfig
-from jaxest.core.data import make_steps
+from jaxest.core.data import make_steps, pad_rows_host
 from jaxest.core.notch import notch_imu
 from jaxest.core.types import Array, Steps
 
@@ -145,9 +145,7 @@ def prepare_steps(
         return _steps_arrays(layout, float(g), *host)
     # One program per (layout, padded length): lengths are rounded up to whole blocks, the
     # padding repeats the last step and is cut off again on the host.
-    T_pad = -(-T // _PREPARE_BLOCK) * _PREPARE_BLOCK
-    padded = jax.tree_util.tree_map(
-        lambda a: np.pad(a, [(0, T_pad - T)] + [(0, 0)] * (a.ndim - 1), mode="edge"), host)
+    padded = pad_rows_host(host, _PREPARE_BLOCK)
     steps = jax.device_get(_prepare_program(layout, float(g), *padded))
     return jax.device_put(jax.tree_util.tree_map(lambda a: a[:T], steps))
 

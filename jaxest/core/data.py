@@ -104,6 +104,17 @@ def window_steps_host(logs: Sequence[Steps], start: int, length: int) -> Steps:
     return batch._replace(mask=batch.mask & valid[..., None])
 
 
+def pad_rows_host(tree: PyTree, multiple: int) -> PyTree:
+    """Every leaf's leading (time) axis padded on the host (numpy) to a multiple of
+    ``multiple`` by repeating its last row: one compiled program then serves every length
+    that rounds up to the same block (cut the result back to the real rows)."""
+    def pad(a):
+        a = np.asarray(a)
+        return np.pad(a, [(0, -a.shape[0] % multiple)] + [(0, 0)] * (a.ndim - 1), mode="edge")
+
+    return jax.tree_util.tree_map(pad, tree)
+
+
 def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:
     """Pad the leading (batch) axis of every leaf to a multiple of ``multiple`` by repeating
     the last entry. Returns ``(padded, B)`` with B the original batch size."""

@@ -308,16 +308,13 @@ def read_log(
     truth = None
     for topic in _SENSOR_TOPICS:
         spec = _SPECS[topic]
-        if topic in unread:
-            out.update(_absent(spec, T))
-            skipped[topic] = merged[topic] = dropped[topic] = implausible[topic] = 0
-            continue
-        if topic not in present:
+        if topic in unread or topic not in present:
             if topic == "/truth":
                 continue
             out.update(_absent(spec, T))
             skipped[topic] = merged[topic] = dropped[topic] = implausible[topic] = 0
-            warnings.append(f"{topic} absent: its mask is all False")
+            if topic not in unread:
+                warnings.append(f"{topic} absent: its mask is all False")
             continue
         sensor = _align_sensor(path, scan, topic, t_ns, limits, topic in required)
         al = sensor.aligned
