@@ -29,7 +29,7 @@ import numpy as np
 
 from jaxest import io
 from jaxest.biped import estimator as E
-from jaxest.core.data import pad_rows_host
+from jaxest.core.data import map_rows_host
 
 PLANE_STATES: tuple[str, ...] = ("phi_V", "z_V", "y_V", "dphi_V", "dz_V", "dy_V",
                                  "phi_S", "z_S", "x_S", "dphi_S", "dz_S", "dx_S")
@@ -134,9 +134,9 @@ def _com_of_states(x: np.ndarray, u, gamma: float) -> tuple[np.ndarray, np.ndarr
     """The COM position and velocity (T, 3) in I of states x (T, 12) under inputs u (T, ...),
     computed over the length rounded up to a whole block (the last row repeated), so that
     logs of every length share a compiled program (it was one per length, 0.1-0.15 s each)."""
-    T = x.shape[0]
-    com, vcom = jax.device_get(_com_program(*pad_rows_host((x, u), _BLOCK), gamma))
-    return com[:T], vcom[:T]
+    return map_rows_host(lambda xu: _com_program(*xu, gamma),
+                         lambda s, e: jax.tree_util.tree_map(lambda a: a[s:e], (x, u)),
+                         x.shape[0], multiple=_BLOCK)
 
 
 @jax.jit

@@ -91,7 +91,7 @@ def steps_from_log(
     last = np.maximum.accumulate(np.where(m, np.arange(m.shape[0]), -1))
     t = np.asarray(log.t)
     age = np.where(last >= 0, t - t[np.maximum(last, 0)], np.inf)
-    return steps._replace(mask=jax.device_put(np.asarray(steps.mask) & (age <= max_hold)[:, None]))
+    return steps._replace(mask=np.asarray(steps.mask) & (age <= max_hold)[:, None])
 
 
 def _steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:

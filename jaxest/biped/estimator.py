@@ -343,7 +343,7 @@ def _prepare_factory(config: EstimatorConfig):
         xs = _switch(config, x_prev, u)
         az, ay, ax = _plane_imu_accelerations(p, u.imu.acc, xs, u)
         if config.meas == "ACC":
-            z = row.z.at[:8].set(jnp.stack(
+            z = jnp.asarray(row.z).at[:8].set(jnp.stack(
                 [u.imu.phi[0], u.imu.dphi[0], az, ay, u.imu.phi[1], u.imu.dphi[1], az, ax]))
             if config.acc_evaluation == "previous":
                 row = row._replace(u=u._replace(x_prev=xs, x_pred=x_pred))
@@ -359,7 +359,7 @@ def _prepare_factory(config: EstimatorConfig):
         yV, vyV = integrate(xs[2], xs[5], ay, ay0)
         zS, vzS = integrate(xs[7], xs[10], az, az0)
         xS, vxS = integrate(xs[8], xs[11], ax, ax0)
-        z = row.z.at[:N_BASE].set(jnp.stack(
+        z = jnp.asarray(row.z).at[:N_BASE].set(jnp.stack(
             [u.imu.phi[0], zV, yV, u.imu.dphi[0], vzV, vyV,
              u.imu.phi[1], zS, xS, u.imu.dphi[1], vzS, vxS]))
         return row._replace(z=z)

@@ -17,7 +17,7 @@ import jaxest  # noqa: F401  (float64)
 from jaxest.biped import dynamics as dyn
 from jaxest.biped import imu as imu_mod
 from jaxest.biped.config import EstimatorConfig
-from jaxest.core.data import make_steps, pad_rows_host
+from jaxest.core.data import make_steps, map_rows_host
 from jaxest.core.notch import notch_imu
 from jaxest.core.types import Array, Steps
 
@@ -109,6 +109,11 @@ def prepare_steps(
     which expresses it in the current I (what eq. 3.39 asks for at a stance switch). With
     ``config.imu_notch``, the gyro and accelerometer samples are notched first
     (:func:`jaxest.core.notch.notch_imu`).
+
+    Returns numpy arrays on the host (the filter moves one time chunk at a time to the
+    device), computed in blocks of rows (:func:`jaxest.core.data.map_rows_host`); a field
+    that is the same at every step (KON's zero wrenches, a flat plan's ground) is a read-only
+    broadcast view of one row, so a 10-minute log's steps take 0.2 GB instead of 0.32.
     """
     mask = np.asarray(imu_mask, bool)
     finite = np.all(np.isfinite(np.asarray(imu["orientation"])), -1) & np.all(
@@ -124,30 +129,35 @@ def prepare_steps(
         return imu_mod.ImuSample(*(np.asarray(imu[k])[idx] for k in
                                    ("orientation", "angular_velocity", "linear_acceleration")))
 
-    def held(ft):
+    def held_index(ft):  # each step's last finite wrench sample
         if ft is None:
             return None
         fm = np.ones(mask.shape, bool) if ft_mask is None else np.asarray(ft_mask, bool)
-        fm = fm & np.all(np.isfinite(np.asarray(ft["force"])), -1)
-        i = _forward_fill_index(fm)
-        return {k: np.asarray(ft[k])[i] for k in ("force", "torque")}
+        return _forward_fill_index(fm & np.all(np.isfinite(np.asarray(ft["force"])), -1))
 
     if config.imu_mode == "hold":
         rows = np.cumsum(mask) > 0  # from the first sample on, every step
     else:
         rows = mask
-    host = ({k: np.asarray(v) for k, v in plan.items()}, sample(last), sample(prev),
-            held(ft_right), held(ft_left), rows, np.asarray(t, np.float64),
-            np.broadcast_to(np.asarray(dt, np.float64), mask.shape))
+    plan = {k: np.asarray(v) for k, v in plan.items()}
+    wrenches = [(ft, held_index(ft)) for ft in (ft_right, ft_left)]
+    t = np.asarray(t, np.float64)
+    dt = np.broadcast_to(np.asarray(dt, np.float64), mask.shape)
+
+    def host(s: int, e: int) -> tuple:  # the program's inputs of steps s .. e
+        held = [None if ft is None else {k: np.asarray(ft[k])[i[s:e]] for k in ("force", "torque")}
+                for ft, i in wrenches]
+        return ({k: v[s:e] for k, v in plan.items()}, sample(last[s:e]), sample(prev[s:e]),
+                *held, rows[s:e], t[s:e], dt[s:e])
+
     T = mask.shape[0]
     layout = StepsLayout.of(config)
     if T == 0:
-        return _steps_arrays(layout, float(g), *host)
-    # One program per (layout, padded length): lengths are rounded up to whole blocks, the
-    # padding repeats the last step and is cut off again on the host.
-    padded = pad_rows_host(host, _PREPARE_BLOCK)
-    steps = jax.device_get(_prepare_program(layout, float(g), *padded))
-    return jax.device_put(jax.tree_util.tree_map(lambda a: a[:T], steps))
+        return _steps_arrays(layout, float(g), *host(0, 0))
+    # One program per (layout, padded length), and one for every log longer than a block;
+    # the steps stay on the host, where the filter takes them one chunk at a time from.
+    return map_rows_host(lambda h: _prepare_program(layout, float(g), *h), host, T,
+                         multiple=_PREPARE_BLOCK)
 
 
 _PREPARE_BLOCK = 1024

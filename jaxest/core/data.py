@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -113,6 +113,60 @@ def pad_rows_host(tree: PyTree, multiple: int) -> PyTree:
         return np.pad(a, [(0, -a.shape[0] % multiple)] + [(0, 0)] * (a.ndim - 1), mode="edge")
 
     return jax.tree_util.tree_map(pad, tree)
+
+
+def map_rows_host(program: Callable[[PyTree], PyTree], rows: Callable[[int, int], PyTree],
+                  T: int, *, multiple: int = 1024, block: int = 16384) -> PyTree:
+    """``program`` (a jitted function of a tree of (n, ...) arrays that maps every row on its
+    own) applied to rows ``0 .. T``, on the host in blocks: ``rows(s, e)`` gives the input
+    rows ``s .. e`` (numpy), the result is numpy.
+
+    Up to ``block`` rows run as one call padded (:func:`pad_rows_host`) to a multiple of
+    ``multiple``, so that lengths rounding to the same size share a compiled program; longer
+    inputs run ``block`` rows at a time (the last block padded), so one program serves every
+    long input and the memory is the result's plus one block's, not a padded copy of the
+    whole input and of the whole result. A result leaf whose rows are all bit-equal comes back
+    as a read-only broadcast view of its first row, which holds no memory per row (e.g. the
+    zero wrenches of a model that reads none); slice or copy it, never write to it.
+    """
+    size = block if T > block else -(-T // multiple) * multiple
+    slots: list[np.ndarray | None] = []
+    treedef = None
+    for s in range(0, T, size):
+        e = min(s + size, T)
+        leaves, treedef = jax.tree_util.tree_flatten(
+            jax.device_get(program(pad_rows_host(rows(s, e), size))))
+        if not slots:
+            slots = [None] * len(leaves)
+        slots = [_collect_rows(slot, T, s, np.asarray(leaf)[: e - s])
+                 for slot, leaf in zip(slots, leaves)]
+    assert treedef is not None, "map_rows_host needs T > 0"
+    return jax.tree_util.tree_unflatten(treedef, [
+        np.broadcast_to(a, (T,) + a.shape[1:]) if a.shape[0] != T else a for a in slots])
+
+
+def _collect_rows(slot: np.ndarray | None, T: int, s: int, rows: np.ndarray) -> np.ndarray:
+    """One block's rows ``s ..`` of a (T, ...) result: ``slot`` is None before the first
+    block, a (1, ...) row that every row so far equals, or the (T, ...) result."""
+    if slot is None:
+        slot = rows[:1].copy()
+    if slot.shape[0] == 1 and T > 1:
+        if _rows_equal(rows, slot):
+            return slot
+        full = np.empty((T,) + rows.shape[1:], rows.dtype)
+        full[:s] = slot
+        slot = full
+    slot[s:s + rows.shape[0]] = rows
+    return slot
+
+
+def _rows_equal(rows: np.ndarray, row: np.ndarray) -> bool:
+    """Every row of ``rows`` (n, ...) bit-equal to ``row`` (1, ...) (NaN and -0.0 exactly)."""
+    if row.size == 0:
+        return True
+    n = rows.shape[0]
+    bits = np.ascontiguousarray(rows).view(np.uint8).reshape(n, -1)
+    return bool((bits == np.ascontiguousarray(row).view(np.uint8).reshape(1, -1)).all())
 
 
 def pad_batch(tree: PyTree, multiple: int) -> tuple[PyTree, int]:

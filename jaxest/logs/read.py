@@ -209,11 +209,13 @@ def _present_topics(path: str, scan: _Scan, required: Sequence[str]) -> list[str
 
 
 def _absent(spec: _Spec, T: int) -> dict[str, np.ndarray]:
-    """The Log arrays of an absent sensor topic: NaN samples, an all-False mask."""
+    """The Log arrays of an absent (or unread) sensor topic: NaN samples, an all-False mask,
+    as read-only broadcast views of one row (no memory per step)."""
     out: dict[str, np.ndarray] = {
-        spec.prefix + name: np.full((T, k), np.nan) for name, k in spec.fields
+        spec.prefix + name: np.broadcast_to(np.full((1, k), np.nan), (T, k))
+        for name, k in spec.fields
     }
-    out[spec.prefix + "mask"] = np.zeros(T, dtype=bool)
+    out[spec.prefix + "mask"] = np.broadcast_to(np.zeros(1, dtype=bool), (T,))
     return out
 
 

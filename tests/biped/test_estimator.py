@@ -91,6 +91,28 @@ def test_standing_estimate_stays_at_the_contact_equilibrium(full_run):
     assert np.max(np.abs(m[:, [0, 6]])) < 2e-3  # inclinations stay near 0 rad
 
 
+def test_a_long_log_is_prepared_in_blocks_with_the_same_rows():
+    """A log longer than a block (16,384 steps) is prepared block by block on the host: its
+    rows equal those of a short log's (first block) and of the same inputs started later
+    (second, padded block), and KON's zero wrenches hold one row of memory."""
+    T, k = 17_000, 16_000
+    plan, imu, mask, t, dt = standing_log(T)
+    plan["com_position"] = plan["com_position"] + 0.01 * np.sin(t)[:, None]  # not constant
+    config = E.EstimatorConfig()
+    long = E.prepare_steps(plan, imu, mask, t, dt, config)
+    head_plan = {key: v[:2500] for key, v in plan.items()}
+    head = E.prepare_steps(head_plan, {key: v[:2500] for key, v in imu.items()}, mask[:2500],
+                           t[:2500], dt[:2500], config)
+    tail = E.prepare_steps({key: v[k:] for key, v in plan.items()},
+                           {key: v[k:] for key, v in imu.items()}, mask[k:], t[k:], dt[k:],
+                           config)
+    for a, h, tl in zip(*(jax.tree_util.tree_leaves(s) for s in (long, head, tail))):
+        assert isinstance(a, np.ndarray) and a.shape[0] == T
+        np.testing.assert_array_equal(a[:2500], h)
+        np.testing.assert_array_equal(a[k + 10:], tl[10:])
+    assert long.u.V.F_K.strides[0] == 0 and long.u.V.r_com.strides[0] != 0
+
+
 def test_z_full_is_the_trapezoidal_integral_from_the_last_estimate():
     cfg = E.EstimatorConfig.thesis()
     plan, imu, mask, t, dt = standing_log(10)

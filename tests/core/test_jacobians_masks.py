@@ -19,7 +19,7 @@ from jaxest.core import (
     stack_steps,
     update,
 )
-from jaxest.core.data import stack_steps_host, window_steps_host
+from jaxest.core.data import map_rows_host, stack_steps_host, window_steps_host
 
 
 def central_jacobian(fun, x, eps=1e-6):
@@ -193,6 +193,40 @@ def test_windows_of_a_batch_are_its_chunks():
         for got, want in zip(jax.tree_util.tree_leaves(window), jax.tree_util.tree_leaves(whole)):
             assert got.shape == want[:, start:start + 16].shape
             np.testing.assert_array_equal(got, want[:, start:start + 16])
+
+
+def test_row_blocks_give_the_whole_result_and_share_constant_leaves():
+    """``map_rows_host`` in blocks (the last one padded) equals one call on all rows; a leaf
+    that is the same at every row is a stride-0 view of one row, one that changes in a later
+    block only is not, and the program compiles once for every long input."""
+    T = 1000
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(T, 3))
+    x[:, 2] = 5.0  # the same at every row
+    late = np.zeros(T)
+    late[700] = 1.0  # changes in the third block only
+    traced = []
+
+    @jax.jit
+    def program(rows):
+        traced.append(rows[0].shape)
+        a, b = rows
+        return {"sin": jnp.sin(a[:, :2]), "const": a[:, 2:] * 2.0, "late": b, "empty": a[:, :0]}
+
+    def rows(s, e):
+        return x[s:e], late[s:e]
+
+    whole = jax.device_get(program((x, late)))
+    blocked = map_rows_host(program, rows, T, multiple=8, block=256)
+    assert traced.count((256, 3)) == 1  # four blocks, one program
+    for k in whole:
+        assert blocked[k].shape == whole[k].shape
+        np.testing.assert_array_equal(blocked[k], whole[k])
+    assert blocked["const"].strides[0] == 0 and not blocked["const"].flags.writeable
+    assert blocked["late"].strides[0] != 0 and blocked["sin"].strides[0] != 0
+    short = map_rows_host(program, rows, 100, multiple=8, block=256)
+    assert (104, 3) in traced  # a short input: one call, padded to a multiple of 8
+    np.testing.assert_array_equal(short["sin"], whole["sin"][:100])
 
 
 def test_prepare_update_builds_measurements_from_the_last_estimate():
