@@ -85,25 +85,29 @@ class Poses(NamedTuple):
     com: tuple[np.ndarray, np.ndarray]  # the COM and the IMU frame's orientation, in world
 
 
-def poses(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray) -> Poses:
+def poses(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray,
+          rows: np.ndarray | None = None) -> Poses:
     """The frames of the module docstring from a :class:`jaxest.io.Log`'s plan and the
-    estimate (``x_V``, ``x_S`` (T, 6), ``com_position`` (T, 3) in I)."""
-    q_wI = rotations.about(2, world_yaw(log.switch, log.switch_yaw))
+    estimate (``x_V``, ``x_S`` (T, 6), ``com_position`` (T, 3) in I); with ``rows`` (n,)
+    int, at those steps only (leading axis n)."""
+    def at(a: Any) -> np.ndarray:
+        a = np.asarray(a, np.float64)
+        return a if rows is None else a[rows]
+
+    q_wI = rotations.about(2, at(world_yaw(log.switch, log.switch_yaw)))
+    x_V, x_S = at(x_V), at(x_S)
     p_wI = np.zeros((q_wI.shape[0], 3))
     p_IT = np.stack([x_S[:, 2], x_V[:, 2], 0.5 * (x_V[:, 1] + x_S[:, 1])], axis=1)
     q_IT = rotations.tilt(x_V[:, 0], x_S[:, 0])
-    beta = np.asarray(log.torso_tilt, np.float64)
-    q_Timu = rotations.multiply(rotations.about(2, log.torso_yaw),
+    beta = at(log.torso_tilt)
+    q_Timu = rotations.multiply(rotations.about(2, at(log.torso_yaw)),
                                 rotations.tilt(beta[:, 0], beta[:, 1]))
-    alpha = np.asarray(log.foot_tilt_correction, np.float64)
-    right = (np.asarray(log.right_foot_position, np.float64),
-             rotations.tilt(alpha[:, 0], alpha[:, 2]))
-    left = (np.asarray(log.left_foot_position, np.float64),
-            rotations.tilt(alpha[:, 1], alpha[:, 3]))
-    com = (p_wI + rotations.rotate(q_wI, com_position),
+    alpha = at(log.foot_tilt_correction)
+    right = (at(log.right_foot_position), rotations.tilt(alpha[:, 0], alpha[:, 2]))
+    left = (at(log.left_foot_position), rotations.tilt(alpha[:, 1], alpha[:, 3]))
+    com = (p_wI + rotations.rotate(q_wI, at(com_position)),
            rotations.multiply(q_wI, rotations.multiply(q_IT, q_Timu)))
-    return Poses((p_wI, q_wI), (p_IT, q_IT), (np.asarray(log.com_position, np.float64), q_Timu),
-                 right, left, com)
+    return Poses((p_wI, q_wI), (p_IT, q_IT), (at(log.com_position), q_Timu), right, left, com)
 
 
 def _every(t_ns: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -147,25 +151,28 @@ def topics(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray,
     idx = _every(t_ns, rate_hz)
     if idx.size == 0:
         return {}
-    P = poses(log, np.asarray(x_V), np.asarray(x_S), np.asarray(com_position))
+    P = poses(log, x_V, x_S, com_position, rows=idx)  # at the kept steps only
     links = (("world", "I", P.world_I), ("I", "T", P.I_T), ("T", "imu", P.T_imu),
              ("T", "right_foot", P.T_right), ("T", "left_foot", P.T_left))
-    sel = [(parent, child, p[idx].tolist(), q[idx].tolist()) for parent, child, (p, q) in links]
-    com_p, com_q = P.com[0][idx].tolist(), P.com[1][idx].tolist()
-    times = t_ns[idx].tolist()
+    times = t_ns[idx]
+
+    def blocks(arrays: list[np.ndarray]) -> Iterator[tuple]:
+        """(t, *rows) as Python values, converted 1024 messages at a time (bounded memory)."""
+        for s in range(0, times.shape[0], 1024):
+            yield from zip(times[s:s + 1024].tolist(), *(a[s:s + 1024].tolist() for a in arrays))
 
     def tf() -> Iterator[dict]:
-        for i, t in enumerate(times):
+        for t, *pq in blocks([a for _parent, _child, p_q in links for a in p_q]):
             stamp = _time(t)
             yield {"transforms": [
                 {"timestamp": stamp, "parent_frame_id": parent, "child_frame_id": child,
-                 "translation": _vec(p[i]), "rotation": _quat(q[i])}
-                for parent, child, p, q in sel]}
+                 "translation": _vec(pq[2 * j]), "rotation": _quat(pq[2 * j + 1])}
+                for j, (parent, child, _p_q) in enumerate(links)]}
 
     def com() -> Iterator[dict]:
-        for i, t in enumerate(times):
+        for t, p, q in blocks(list(P.com)):
             yield {"timestamp": _time(t), "frame_id": "world",
-                   "pose": {"position": _vec(com_p[i]), "orientation": _quat(com_q[i])}}
+                   "pose": {"position": _vec(p), "orientation": _quat(q)}}
 
     return {"/foxglove/tf": Topic("foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA,
                                   t_ns[idx], tf()),

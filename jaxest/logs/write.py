@@ -125,12 +125,13 @@ def _field_array(value: Any, T: int, k: int, what: str, finite: bool) -> np.ndar
     return a
 
 
-def _rows(arrays: Sequence[np.ndarray], idx: np.ndarray, block: int = 4096) -> Iterator[tuple]:
-    """Yield per-message tuples of Python values (lists/floats) of the arrays at ``idx``,
-    converted block by block (bounded memory)."""
+def _rows(arrays: Sequence[np.ndarray], idx: np.ndarray, block: int = 1024
+          ) -> Iterator[tuple[int, tuple]]:
+    """Yield ``(i, values)`` for each i of ``idx``: the Python values (lists/floats) of every
+    array's row i, converted block by block (bounded memory)."""
     for s in range(0, idx.shape[0], block):
         sel = idx[s : s + block]
-        yield from zip(*[a[sel].tolist() for a in arrays], strict=True)
+        yield from zip(sel.tolist(), zip(*[a[sel].tolist() for a in arrays], strict=True))
 
 
 class _Stream(NamedTuple):
@@ -158,7 +159,7 @@ def _json_stream(
     names = list(names)
 
     def gen() -> Iterator[bytes]:
-        for i, row in zip(idx.tolist(), _rows(arrays, idx), strict=True):
+        for i, row in _rows(arrays, idx):
             d = dict(zip(names, row, strict=True))
             if extra is not None:
                 d.update(extra(i))
@@ -198,11 +199,16 @@ def _write_mcap(
             schemas.append((s.schema, "jsonschema", s.schema_data))
         channels.append((schema_of[key], s.topic, "json"))
     gens = [s.payloads for s in streams]
-    messages = ((j, tn, next(gens[j]))
-                for j, tn in zip(which[order].tolist(), times[order].tolist(), strict=True))
+
+    def messages() -> Iterator[tuple[int, int, bytes]]:  # block by block: bounded memory
+        for b in range(0, order.shape[0], 1 << 16):
+            o = order[b:b + (1 << 16)]
+            for j, tn in zip(which[o].tolist(), times[o].tolist(), strict=True):
+                yield j, tn, next(gens[j])
+
     meta = {name: {str(k): str(v) for k, v in data.items()} for name, data in metadata.items()}
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        mcap_writer.write(f, schemas, channels, messages, meta, compression=compression,
+        mcap_writer.write(f, schemas, channels, messages(), meta, compression=compression,
                           chunk_size=chunk_size, library="jaxest.io")
         f.flush()
         os.fsync(f.fileno())

@@ -157,3 +157,14 @@ def test_the_output_opens_with_mcap_core_and_matches_foxgloves_schemas(curve, tm
                           "foxglove.FrameTransforms", foxglove.FRAME_TRANSFORMS_SCHEMA,
                           curve.t_ns[:1], [msg])})
     assert "must have required property 'z'" in " ".join(_read_with_node(folder, bad)["errors"])
+
+
+def test_poses_at_some_rows_are_those_rows_of_every_pose(curve):
+    """The writer computes the frames at the kept (50 Hz) steps only: the same numbers."""
+    tr = curve.truth
+    rows = np.arange(3, curve.t.shape[0], 37)
+    every, some = foxglove.poses(curve, tr.x_V, tr.x_S, tr.com_position), foxglove.poses(
+        curve, tr.x_V, tr.x_S, tr.com_position, rows=rows)
+    for (p, q), (ps, qs) in zip(every, some):
+        np.testing.assert_array_equal(p[rows], ps)
+        np.testing.assert_array_equal(q[rows], qs)
