@@ -43,6 +43,7 @@ the others, and an interrupted run resumes where it stopped.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import hashlib
 import json
 import os
@@ -372,6 +373,18 @@ def _fresh_output(target: Path, fp: dict, settings: Settings, warn: Callable[[st
     return fresh, health
 
 
+def _release_freed_memory() -> None:
+    """Hand the heap memory freed so far back to the operating system (glibc's
+    ``malloc_trim``; nothing elsewhere). Reading a log decodes millions of small JSON
+    messages and preparing it makes temporary copies; freed, that memory stays with the
+    process unless trimmed: on a 10-minute log about 0.1 GB of its peak, for 10-20 ms."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
+        return
+    libc.malloc_trim(0)
+
+
 def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str], None]
               ) -> Outcome | tuple[str, io.Log, Steps, Any]:
     """Read and prepare one log: ``(preset source, Log, Steps, params)``, or the
@@ -387,6 +400,7 @@ def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str],
                        f"{log}: error while reading ({type(exc).__name__}: {exc})", "", 0)
     for w in lg.warnings:  # none of the force sensors' unless the model reads them
         warn(f"warning: {log.name}: {w}")
+    _release_freed_memory()  # the decoded messages, before the steps are built
     try:
         source = pipeline.source_preset(lg, settings.preset)
         steps = pipeline.steps_from_log(lg, settings.config, settings.max_hold)
@@ -395,6 +409,7 @@ def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str],
         return Outcome(str(log), str(target), "failed",
                        f"{log}: error while preparing the filter input "
                        f"({type(exc).__name__}: {exc})", "", 0)
+    _release_freed_memory()
     return source, lg, steps, params
 
 
@@ -438,6 +453,7 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
             _filter_group([g], source, settings, pad_to=pad_to, progress=progress, finish=finish,
                           stop=stop)
         return
+    _release_freed_memory()  # the filter's chunks (and a first compilation), before writing
     for (log, target, lg, st, _pr, fp), est in zip(group, ests):
         meta = {**fp, "steps": str(len(est.mean)), "format": FORMAT}
         notches = pipeline.imu_notches(lg, settings.config)
