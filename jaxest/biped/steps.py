@@ -155,7 +155,7 @@ def prepare_steps(
     if T == 0:
         return _steps_arrays(layout, float(g), *host(0, 0))
     # One program per (layout, padded length), and one for every log longer than a block;
-    # the steps stay on the host, where the filter takes them one chunk at a time from.
+    # the steps stay on the host; the filter moves them to the device one chunk at a time.
     return map_rows_host(lambda h: _prepare_program(layout, float(g), *h), host, T,
                          multiple=_PREPARE_BLOCK)
 
