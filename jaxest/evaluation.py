@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from jaxest import io
+from jaxest import cache, io
 from jaxest.biped import estimator as E
 from jaxest.core.data import map_rows_host
 
@@ -134,9 +134,18 @@ def _com_of_states(x: np.ndarray, u, gamma: float) -> tuple[np.ndarray, np.ndarr
     """The COM position and velocity (T, 3) in I of states x (T, 12) under inputs u (T, ...),
     computed over the length rounded up to a whole block (the last row repeated), so that
     logs of every length share a compiled program (it was one per length, 0.1-0.15 s each)."""
-    return map_rows_host(lambda xu: _com_program(*xu, gamma),
+    return map_rows_host(lambda xu: _com_block(xu[0], xu[1], gamma),
                          lambda s, e: jax.tree_util.tree_map(lambda a: a[s:e], (x, u)),
                          x.shape[0], multiple=_BLOCK)
+
+
+def _com_block(x: np.ndarray, u, gamma: float) -> tuple:
+    """One block of :func:`_com_of_states`: the program stored on disk where the cache is on
+    (:func:`jaxest.cache.stored_program`: a later process neither traces nor lowers it, about
+    0.5 s of a warm ``jaxest filter`` of a log with truth), else the jitted one."""
+    args = (x, u, np.float64(gamma))
+    stored = cache.stored_program(_com_program, args, key="evaluation.com_of_states")
+    return (stored or _com_program)(*args)
 
 
 @jax.jit

@@ -10,6 +10,8 @@ import pytest
 
 from jaxest import cache
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("JAXEST_CACHE_DIR", str(tmp_path / "c"))
@@ -181,4 +183,29 @@ def test_the_simulator_runs_from_its_stored_program(monkeypatch, tmp_path):
     assert len(list((tmp_path / "programs").glob("*.jaxprogram"))) == 1
     assert isinstance(got, sim.SimLog)
     for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        np.testing.assert_array_equal(g, w)
+
+
+def test_the_truth_references_com_runs_from_its_stored_program(monkeypatch, tmp_path):
+    """The reference beside a log's truth (``jaxest filter``/``evaluate`` of a sample log)
+    takes its COM from a stored program: a later process neither traces nor lowers it, and
+    the numbers are the jitted program's."""
+    import numpy as np
+
+    from jaxest import evaluation, io
+
+    log = io.read_log(ROOT / "data" / "walk.mcap", read_ft=False)
+    monkeypatch.setattr(cache, "_programs", None)
+    want = evaluation.reference(log)
+    _fresh_store(monkeypatch, tmp_path / "programs")
+    evaluation.reference(log)
+    assert len(list((tmp_path / "programs").glob("*.jaxprogram"))) == 1
+
+    def traced(*a, **k):
+        raise AssertionError("traced again in a later process")
+
+    _fresh_store(monkeypatch, tmp_path / "programs")  # the next process: loads it
+    monkeypatch.setattr(cache, "export_program", traced)
+    got = evaluation.reference(log)
+    for g, w in zip(got, want):
         np.testing.assert_array_equal(g, w)
