@@ -42,7 +42,7 @@ LAYER_OF = {
         "cli.commands_sim")},
     # tuning: fitting through the filter (the design's own top-level package)
     **{f"tuning.{m}": "tuning" for m in (
-        "biped", "cli", "fit", "objectives", "output", "params")},
+        "biped", "cli", "fit", "linearized", "objectives", "output", "params")},
     "tuning": "tuning",
 }
 MAY_IMPORT = {

@@ -168,7 +168,7 @@ def test_python_dash_m_jaxest_is_the_command_line():
 def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_path, capsys,
                                                              caplog):
     import tuning.cli
-    from jaxest.cli.common import KindChoice, ObjectiveChoice
+    from jaxest.cli.common import GradientChoice, KindChoice, ObjectiveChoice
 
     assert tuple(c.value for c in ObjectiveChoice) == tuning.cli.OBJECTIVES
     assert tuple(c.value for c in KindChoice) == ("diag", "cholesky")
@@ -188,6 +188,12 @@ def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_pa
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--gradient", "frozen"])
     assert r.exit_code == 0 and seen["gradient"] == "frozen" and type(seen["gradient"]) is str
+    assert seen["relinearize_every"] == 10
+    r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
+                            "--gradient", "linearized", "--relinearize-every", "5"])
+    assert r.exit_code == 0 and seen["gradient"] == "linearized", r.output
+    assert seen["relinearize_every"] == 5
+    assert tuple(c.value for c in GradientChoice) == tuning.cli.GRADIENTS
     for chunk in (0, 300):
         r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                                 "--remat-chunk", str(chunk)])

@@ -10,6 +10,8 @@ filter, by gradient descent with optax over many logs in parallel.
   parameters that can be fitted, the gyro-rate objective (everything else is generic);
 * :mod:`tuning.fit` — any optax optimizer (default: Adam with warmup + decay and clipping),
   minibatches, validation, early stopping, checkpoint/resume;
+* :mod:`tuning.linearized` — the filter's affine stand-in along one run, for cheap
+  gradients (``jaxest tune --gradient linearized``);
 * :mod:`tuning.output` — what a fit writes into the tuned-parameter file (:mod:`jaxest.tuned`);
 * :mod:`tuning.cli` — :func:`tune_command` with :class:`TuneOptions`, the ``jaxest tune``
   job (the same options object for the command line, Python and the study).

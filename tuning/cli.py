@@ -23,6 +23,7 @@ import jaxest  # noqa: F401  (float64)
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
 from jaxest.core.paths import get_path, set_path
+from tuning import linearized as L
 from tuning import objectives as O
 from tuning import output
 from tuning.fit import FitConfig, fit
@@ -30,8 +31,9 @@ from tuning.biped import BIPED_MODEL_PATHS, biped_parameterization, biped_rate_o
 
 OBJECTIVES = ("nll", "nll_all", "truth", "rate")
 LIKELIHOODS = ("nll", "nll_all")
-GRADIENTS = ("exact", "frozen")
-"""How the tuning gradient treats the EKF's Jacobians: differentiated (exact) or held fixed."""
+GRADIENTS = ("exact", "frozen", "linearized")
+"""How the tuning gradient treats the EKF's Jacobians: differentiated (exact), held fixed
+(frozen), or the Adam steps run on the filter's affine stand-in (:mod:`tuning.linearized`)."""
 
 SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "dz_V": 4, "dy_V": 5,
                                  "phi_S": 6, "z_S": 7, "dphi_S": 9, "dz_S": 10, "dx_S": 11}
@@ -186,7 +188,9 @@ def _remat_chunk(o: "TuneOptions", steps: Sequence) -> int | None:
     at a time), 0 as None."""
     if o.remat_chunk == "auto":
         per_batch = min(o.batch_size or len(steps), len(steps))
-        return auto_remat_chunk(per_batch, max(int(s.z.shape[0]) for s in steps))
+        tape = LINEARIZED_TAPE_BYTES_PER_STEP if o.gradient == "linearized" else None
+        return auto_remat_chunk(per_batch, max(int(s.z.shape[0]) for s in steps),
+                                tape_bytes=tape)
     return cast("int | None", o.remat_chunk) or None  # a number after _remat_problem
 
 
@@ -222,7 +226,9 @@ class TuneOptions(NamedTuple):
     rematerialised chunk of the backward pass; "auto" (default): :func:`auto_remat_chunk`;
     None or 0: never). gradient: "exact", or "frozen" (the EKF's Jacobians held fixed under
     differentiation, ``StateSpaceModel.differentiate_jacobians=False``: an approximate
-    gradient without the model's second derivatives, docs/tuning.md).
+    gradient without the model's second derivatives, docs/tuning.md), or "linearized" (the
+    steps run on the EKF's affine stand-in, :mod:`tuning.linearized`, recorded again every
+    ``relinearize_every`` steps; noise and P0 only).
     """
 
     estimator: str = "robust"
@@ -252,12 +258,17 @@ class TuneOptions(NamedTuple):
     checkpoint: str | None = None
     remat_chunk: int | str | None = "auto"
     gradient: str = "exact"
+    relinearize_every: int = 10
 
 
 TAPE_BYTES_PER_STEP = 330e3
 """[bytes] What the gradient's tape keeps per step and log without rematerialisation (the
 default estimator): `jaxest tune` on 8 logs x 3000 steps peaked at 9.2 GB, on one log at 2.4 GB
 (2026-12-24, docs/tuning.md)."""
+
+LINEARIZED_TAPE_BYTES_PER_STEP = 60e3
+"""[bytes] The same for ``--gradient linearized`` (a linear Kalman filter's tape): 8 logs x
+3072 steps peaked at 1.8 GB without rematerialisation (2026-12-25)."""
 
 REMAT_CHUNK = 256
 """Steps per rematerialised chunk when :func:`auto_remat_chunk` turns it on."""
@@ -271,14 +282,33 @@ def physical_memory() -> int:
         return 8 << 30
 
 
-def auto_remat_chunk(logs: int, steps: int, memory: int | None = None) -> int | None:
+def auto_remat_chunk(logs: int, steps: int, memory: int | None = None, *,
+                     tape_bytes: float | None = None) -> int | None:
     """The remat chunk for a gradient over ``logs`` logs of ``steps`` steps at once:
-    :data:`REMAT_CHUNK` where the plain tape (:data:`TAPE_BYTES_PER_STEP` per log-step) would
-    take more than a quarter of ``memory`` (default :func:`physical_memory`), else None (no
-    rematerialisation: its program compiles 10-25 % faster; a step costs about the same
-    either way, docs/tuning.md)."""
+    :data:`REMAT_CHUNK` where the plain tape (``tape_bytes`` per log-step, default
+    :data:`TAPE_BYTES_PER_STEP`) would take more than a quarter of ``memory`` (default
+    :func:`physical_memory`), else None (no rematerialisation: its program compiles 10-25 %
+    faster; a step costs about the same either way, docs/tuning.md)."""
     memory = physical_memory() if memory is None else memory
-    return REMAT_CHUNK if logs * steps * TAPE_BYTES_PER_STEP > memory / 4 else None
+    tape = TAPE_BYTES_PER_STEP if tape_bytes is None else tape_bytes
+    return REMAT_CHUNK if logs * steps * tape > memory / 4 else None
+
+
+def _gradient_problem(o: TuneOptions, config: E.EstimatorConfig, exact: O.Problem):
+    """``(problem, relinearize)`` the objective and :func:`tuning.fit.fit` take for
+    ``o.gradient``, or why ``--gradient linearized`` cannot run these options (a str)."""
+    if o.gradient == "frozen":
+        model = dataclasses.replace(exact.model, differentiate_jacobians=False)
+        return exact._replace(model=model), None
+    if o.gradient != "linearized":
+        return exact, None
+    if o.model_params:
+        return "fits noise only, not --model-param"
+    if config.acc_evaluation == "previous":
+        return "needs acc_evaluation='predicted'"
+    if config.reset:
+        return "does not follow the estimator's resets"
+    return L.linearized_problem(exact), L.relinearizer(exact)
 
 
 def tune_command(
@@ -351,16 +381,18 @@ def tune_command(
     except ValueError as exc:
         _complain(f"error: {exc}")
         return 2
-    model = E.make_model(config)
-    if o.gradient == "frozen":
-        model = dataclasses.replace(model, differentiate_jacobians=False)
-    problem = O.Problem(model, param, E.initial_belief)
+    exact = O.Problem(E.make_model(config), param, E.initial_belief)
+    setup = _gradient_problem(o, config, exact)
+    if isinstance(setup, str):
+        _complain(f"error: --gradient linearized {setup}")
+        return 2
+    problem, relinearize = setup
     if o.objective in LIKELIHOODS:
         obj = O.nll_objective(problem, components=components, remat_chunk=remat,
                               estimate_aware=o.objective == "nll_all")
     elif o.objective == "truth":
         # relative to the presets' own errors on the training logs: unit-free, 1 at the start
-        reference = state_rmse(problem, param.init(), train, SCORED_STATES.values())
+        reference = state_rmse(exact, param.init(), train, SCORED_STATES.values())
         obj = O.relative_rmse_objective(problem, reference, nees_weight=NEES_WEIGHT,
                                         remat_chunk=remat)
     else:
@@ -376,10 +408,12 @@ def tune_command(
         for a in jax.tree_util.tree_leaves(constants))).hexdigest()
     fcfg = FitConfig(steps=int(o.steps), learning_rate=float(o.lr), warmup_steps=int(o.warmup),
                      batch_size=o.batch_size, seed=int(o.seed), patience=o.patience,
-                     checkpoint=o.checkpoint, progress=progress)
+                     checkpoint=o.checkpoint, progress=progress,
+                     relinearize_every=int(o.relinearize_every))
     try:
         res = fit(obj, param.init(), train, vbatch, fcfg, trainable=param.trainable(),
-                  project=param.project, resume=o.resume, program_key=program_key)
+                  project=param.project, resume=o.resume, program_key=program_key,
+                  relinearize=relinearize)
     except (OSError, ValueError) as exc:
         _complain(f"error: {exc}")
         return 2
@@ -389,6 +423,8 @@ def tune_command(
                        train=logs, val=o.val or (), objective=o.objective, result=res,
                        extra={"remat_chunk": remat, "batch_size": o.batch_size,
                               "gradient": o.gradient,
+                              "relinearize_every": o.relinearize_every
+                              if o.gradient == "linearized" else None,
                               "likelihood_scores": "new IMU samples" if new_only else
                               ("every step" if o.objective in LIKELIHOODS else None),
                               "model_uncertainty": dict(o.model_uncertainty or {}),

@@ -51,7 +51,8 @@ class FitConfig(NamedTuple):
     this many validations without an improvement of ``min_delta`` (None: never).
     checkpoint: npz path written every ``checkpoint_every`` steps and at the end.
     stop_after: stop (as if interrupted, writing the checkpoint) once this step is reached.
-    progress: False, True/"tqdm" or "rich".
+    progress: False, True/"tqdm" or "rich". relinearize_every: with :func:`fit`'s
+    ``relinearize``, the steps between two linearisations.
     """
 
     steps: int = 200
@@ -69,6 +70,7 @@ class FitConfig(NamedTuple):
     checkpoint_every: int = 10
     stop_after: int | None = None
     progress: bool | str = False
+    relinearize_every: int = 10
 
 
 class FitResult(NamedTuple):
@@ -154,8 +156,8 @@ def save_checkpoint(path: str, state: dict) -> None:
     """Write a checkpoint: ``state`` holds ``theta``, ``opt_state``, ``best_theta`` (PyTrees),
     ``key`` (uint32 array) and JSON-able ``meta`` (step, curves, counters)."""
     arrays: dict[str, Any] = {}
-    for name in ("theta", "opt_state", "best_theta"):
-        for i, leaf in enumerate(jax.tree_util.tree_leaves(state[name])):
+    for name in ("theta", "opt_state", "best_theta", "lin_theta"):
+        for i, leaf in enumerate(jax.tree_util.tree_leaves(state.get(name, state["theta"]))):
             arrays[f"{name}/{i}"] = np.asarray(leaf)
     arrays["key"] = np.asarray(jax.random.key_data(state["key"])
                                if jnp.issubdtype(state["key"].dtype, jax.dtypes.prng_key)
@@ -168,10 +170,13 @@ def load_checkpoint(path: str, theta_template: PyTree, opt_template: PyTree) -> 
     """Read a checkpoint written by :func:`save_checkpoint`; the templates give the PyTree
     structures (theta0 and ``optimizer.init(theta0)``)."""
     with np.load(path) as z:
-        out = {}
+        out: dict[str, Any] = {}
         for name, tmpl in (("theta", theta_template), ("opt_state", opt_template),
-                           ("best_theta", theta_template)):
+                           ("best_theta", theta_template), ("lin_theta", theta_template)):
             leaves, treedef = jax.tree_util.tree_flatten(tmpl)
+            if f"{name}/0" not in z.files and name == "lin_theta":  # written before 2026-12-25
+                out[name] = out["theta"]
+                continue
             new = [jnp.asarray(z[f"{name}/{i}"], dtype=jnp.asarray(leaf).dtype)
                    for i, leaf in enumerate(leaves)]
             if f"{name}/{len(leaves)}" in z.files:
@@ -291,6 +296,7 @@ def fit(
     callback: Callable[[int, dict], bool | None] | None = None,
     resume: str | None = None,
     program_key: str | None = None,
+    relinearize: Callable[[PyTree, Batch], Batch] | None = None,
 ) -> FitResult:
     """Minimise ``objective(theta, batch)`` from ``theta0`` (see the module docstring).
 
@@ -309,6 +315,12 @@ def fit(
     not trace it again. The key must name every constant ``objective`` holds (its
     configuration and any values it closed over); theta's structure and the data's
     shapes are added to it.
+
+    relinearize: ``relinearize(theta, batch) -> batch``, the data ``objective`` takes, made
+    from ``train`` (and ``val``) at theta (:func:`tuning.linearized.relinearizer`): made at
+    theta0 and again every ``config.relinearize_every`` steps at the current theta, and at
+    the end point, whose losses are then those of the data made there. A checkpoint records
+    the theta of the last linearisation, so a resumed run continues as the uninterrupted one.
     """
     opt = make_optimizer(config) if optimizer is None else optimizer
     sched = schedule(config) if optimizer is None else None
@@ -328,22 +340,20 @@ def fit(
         return _loss(objective, theta, data)
 
     key = jax.random.PRNGKey(config.seed)
+    run = _started(theta0, opt.init(theta0), key, resume)
+    meta = run.meta
+    t_first = time.perf_counter()
+    data, vdata = _data_at(relinearize, run.lin_theta, train, val)
     if program_key is not None:
-        stored = _stored_value_and_grad(objective, program_key, theta0, train,
+        stored = _stored_value_and_grad(objective, program_key, theta0, data,
                                         jnp.asarray(minibatch_indices(key, 0, n_logs, bs)), mask)
         value_and_grad = stored or value_and_grad
-    run = _Run(theta0, opt.init(theta0), theta0, key,
-               {"step": 0, "train_loss": [], "val_step": [], "val_loss": [], "step_time": [],
-                "best_loss": None, "best_step": 0, "bad_evals": 0})
-    if resume is not None:
-        ck = load_checkpoint(resume, theta0, run.opt_state)
-        run = _Run(ck["theta"], ck["opt_state"], ck["best_theta"], ck["key"], ck["meta"])
-    meta = run.meta
 
     progress = _Progress(config.progress, config.steps, meta["step"]) if config.progress \
         else None
     stopped = interrupted = False
     start = meta["step"]
+    before = time.perf_counter() - t_first  # the first step's time includes making its data
     try:
         for s in range(start, int(config.steps)):
             if s > start and config.checkpoint and s % config.checkpoint_every == 0:
@@ -351,9 +361,13 @@ def fit(
             if config.stop_after is not None and s >= config.stop_after:
                 interrupted = True
                 break
-            t0 = time.perf_counter()
+            t0 = time.perf_counter() - before
+            before = 0.0
+            if _relinearizes(relinearize, config, s):
+                run.lin_theta = run.theta
+                data, vdata = _data_at(relinearize, run.theta, train, val)
             idx = jnp.asarray(minibatch_indices(run.key, s, n_logs, bs))
-            loss, g, gnorm = value_and_grad(run.theta, train, idx)
+            loss, g, gnorm = value_and_grad(run.theta, data, idx)
             theta_before = run.theta
             run.theta, run.opt_state = apply(run.theta, run.opt_state, g)
             loss = float(loss)
@@ -362,7 +376,7 @@ def fit(
             meta["train_loss"].append(loss)
             meta["step_time"].append(dt)
             vl, stop = _evaluate(run, config, s, loss, theta_before,
-                                 None if val is None else lambda th: val_loss_fn(th, val),
+                                 None if vdata is None else lambda th: val_loss_fn(th, vdata),
                                  bs == n_logs)
             meta["step"] = s + 1
             if progress is not None:
@@ -382,11 +396,10 @@ def fit(
     # the end point: its training loss (same compiled function) and validation loss
     final_train = final_val = None
     if not interrupted:
-        idx = jnp.asarray(minibatch_indices(run.key, meta["step"], n_logs, bs))
-        final_train = float(value_and_grad(run.theta, train, idx)[0])
-        final_val = _record_end(run, config, final_train,
-                                None if val is None else float(val_loss_fn(run.theta, val)),
-                                bs == n_logs)
+        data, vdata = _data_at(relinearize, run.theta, train, val)  # the end point's own
+        final_train, final_val = _end_losses(
+            run, config, lambda th, i: value_and_grad(th, data, i)[0],
+            None if vdata is None else lambda th: val_loss_fn(th, vdata), n_logs, bs)
     if val is None and bs < n_logs:  # minibatch losses are not comparable: keep the end point
         run.best_theta, meta["best_step"] = run.theta, meta["step"]
     _checkpoint(run, config)
@@ -402,13 +415,40 @@ class _Run:
     best_theta: PyTree
     key: jax.Array
     meta: dict
+    lin_theta: PyTree  # where ``relinearize`` last made the data (theta0 without it)
+
+
+def _started(theta0: PyTree, opt_state: PyTree, key: jax.Array, resume: str | None) -> _Run:
+    """The state a fit starts from: theta0, or the checkpoint ``resume``."""
+    if resume is not None:
+        ck = load_checkpoint(resume, theta0, opt_state)
+        return _Run(ck["theta"], ck["opt_state"], ck["best_theta"], ck["key"], ck["meta"],
+                    ck["lin_theta"])
+    return _Run(theta0, opt_state, theta0, key,
+                {"step": 0, "train_loss": [], "val_step": [], "val_loss": [], "step_time": [],
+                 "best_loss": None, "best_step": 0, "bad_evals": 0}, theta0)
+
+
+def _relinearizes(relinearize, config: FitConfig, step: int) -> bool:
+    """Whether ``step`` starts with a new linearisation (every ``relinearize_every`` steps
+    after the first, whose data is made before the loop)."""
+    return relinearize is not None and step > 0 and step % config.relinearize_every == 0
+
+
+def _data_at(relinearize, theta: PyTree, train: Batch, val: Batch | None
+             ) -> tuple[Batch, Batch | None]:
+    """The objective's training and validation data at ``theta``: the batches themselves, or
+    what ``relinearize`` makes of them."""
+    if relinearize is None:
+        return train, val
+    return relinearize(theta, train), None if val is None else relinearize(theta, val)
 
 
 def _checkpoint(run: _Run, config: FitConfig) -> None:
     if config.checkpoint:
         save_checkpoint(config.checkpoint, {"theta": run.theta, "opt_state": run.opt_state,
                                             "best_theta": run.best_theta, "key": run.key,
-                                            "meta": run.meta})
+                                            "meta": run.meta, "lin_theta": run.lin_theta})
 
 
 def _monitor(run: _Run, config: FitConfig, loss: float, step: int, theta: PyTree) -> bool:
@@ -441,6 +481,18 @@ def _evaluate(run: _Run, config: FitConfig, step: int, loss: float, theta: PyTre
     if val_loss is None and full_batch:
         return None, _monitor(run, config, loss, step, theta)
     return None, False
+
+
+def _end_losses(run: _Run, config: FitConfig, train_loss, val_loss, n_logs: int, bs: int
+                ) -> tuple[float, float | None]:
+    """The end point's training loss (``train_loss(theta, idx)``, the gradient's compiled
+    function) and validation loss (``val_loss(theta)`` or None), recorded once."""
+    idx = jnp.asarray(minibatch_indices(run.key, run.meta["step"], n_logs, bs))
+    final_train = float(train_loss(run.theta, idx))
+    final_val = _record_end(run, config, final_train,
+                            None if val_loss is None else float(val_loss(run.theta)),
+                            bs == n_logs)
+    return final_train, final_val
 
 
 def _record_end(run: _Run, config: FitConfig, final_train: float, final_val: float | None,

@@ -211,7 +211,8 @@ def tune(
     seed: int = typer.Option(0, help="Seed of the minibatch order."),
     checkpoint: Optional[Path] = typer.Option(None, help="Write a resumable checkpoint here."),
     resume: Optional[Path] = typer.Option(None, help="Resume from a checkpoint."),
-    gradient: GradientChoice = typer.Option(GradientChoice.exact, help="exact, or frozen: the EKF's Jacobians held fixed in the gradient (no second derivatives of the model; an approximation, 2-3x faster steps and half the compile time; docs/tuning.md)."),
+    gradient: GradientChoice = typer.Option(GradientChoice.exact, help="exact, frozen: the EKF's Jacobians held fixed in the gradient (no second derivatives of the model; an approximation, 2-3x faster steps and half the compile time), or linearized: the Adam steps run on the EKF's affine stand-in, recorded every --relinearize-every steps (the frozen gradient at each recording; a linear Kalman filter between them; noise only, no --model-param; docs/tuning.md)."),
+    relinearize_every: int = typer.Option(10, help="With --gradient linearized: Adam steps between two recordings of the linearisation."),
     remat_chunk: Optional[int] = typer.Option(None, help="Rematerialise the backward pass in chunks of this many steps (bounded memory for many or long logs); 0: never. Default: chunks of 256 steps where the plain pass would need more than a quarter of the machine's memory (about 330 kB per step and log)."),
     theta: Optional[float] = typer.Option(None, help="Theta method of the prediction (default implicit Euler; 0 = explicit, compiles faster)."),
     solver: Optional[SolverChoice] = typer.Option(None, help=SOLVER_HELP),
@@ -240,7 +241,8 @@ def tune(
         steps=steps, lr=lr, batch_size=batch_size, seed=seed,
         val=[str(p) for p in val] if val else None, resume=str(resume) if resume else None,
         checkpoint=str(checkpoint) if checkpoint else None,
-        remat_chunk="auto" if remat_chunk is None else remat_chunk, gradient=gradient.value)
+        remat_chunk="auto" if remat_chunk is None else remat_chunk, gradient=gradient.value,
+        relinearize_every=relinearize_every)
     code = tune_command([str(p) for p in logs], str(out), options)
     if code:
         raise typer.Exit(EXIT_BAD_INPUT if code == 2 else code)

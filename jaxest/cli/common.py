@@ -75,6 +75,7 @@ class SolverChoice(str, Enum):
 class GradientChoice(str, Enum):
     exact = "exact"
     frozen = "frozen"
+    linearized = "linearized"
 
 
 SOLVER_HELP = ("Solver of the implicit step: newton (iterated to convergence, with a line "
