@@ -296,19 +296,20 @@ def auto_remat_chunk(logs: int, steps: int, memory: int | None = None, *,
 
 def _gradient_problem(o: TuneOptions, config: E.EstimatorConfig, exact: O.Problem):
     """``(problem, relinearize)`` the objective and :func:`tuning.fit.fit` take for
-    ``o.gradient``, or why ``--gradient linearized`` cannot run these options (a str)."""
+    ``o.gradient``, or why ``--gradient linearized`` cannot run these options (a message)."""
     if o.gradient == "frozen":
         model = dataclasses.replace(exact.model, differentiate_jacobians=False)
         return exact._replace(model=model), None
     if o.gradient != "linearized":
         return exact, None
     if o.model_params:
-        return "fits noise only, not --model-param"
+        return "--gradient linearized fits noise only, not --model-param"
     if config.acc_evaluation == "previous":
-        return "needs acc_evaluation='predicted'"
-    if config.reset:
-        return "does not follow the estimator's resets"
-    return L.linearized_problem(exact), L.relinearizer(exact)
+        return "--gradient linearized needs acc_evaluation='predicted'"
+    try:
+        return L.linearized_problem(exact), L.relinearizer(exact)
+    except ValueError as exc:  # what the stand-in itself cannot follow (resets, noise)
+        return str(exc)
 
 
 def tune_command(
@@ -384,7 +385,7 @@ def tune_command(
     exact = O.Problem(E.make_model(config), param, E.initial_belief)
     setup = _gradient_problem(o, config, exact)
     if isinstance(setup, str):
-        _complain(f"error: --gradient linearized {setup}")
+        _complain(f"error: {setup}")
         return 2
     problem, relinearize = setup
     if o.objective in LIKELIHOODS:

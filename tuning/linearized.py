@@ -67,7 +67,7 @@ def linearized_model(model: StateSpaceModel) -> StateSpaceModel:
     """The affine model of the module docstring, reading each step's :class:`Linearized`
     from its input (cached per model, so that ``jit`` reuses its compilation)."""
     if not (model.additive_process_noise and model.additive_measurement_noise):
-        raise ValueError("the linearised gradient needs additive process and measurement noise")
+        raise ValueError("--gradient linearized needs additive process and measurement noise")
 
     def transition(params, x, u, t, dt):
         return u.f0 + u.A @ (x - u.x0)
@@ -93,15 +93,15 @@ def record(model: StateSpaceModel, params: PyTree, noise, init: Gaussian, steps:
     def keep(r: StepRecord) -> Linearized:
         x0, f0, row = r.prior.mean, r.out.predicted.mean, r.row
 
-        def prepared_z(x_prev):
-            return prepare_row(model, params, x_prev, f0, row).z
+        def prepared(x_prev):  # the row's z (differentiated) and the whole row (its value)
+            new = prepare_row(model, params, x_prev, f0, row)
+            return new.z, new
 
-        prepared = prepare_row(model, params, x0, f0, row)
-        h0, H, _ = observation_and_jacobians(model, params, f0, prepared.u, row.t, m)
+        G, new = jax.jacfwd(prepared, has_aux=True)(x0)
+        h0, H, _ = observation_and_jacobians(model, params, f0, new.u, row.t, m)
         gain = (jnp.ones_like(x0) if model.noise_gain is None
                 else model.noise_gain(params, row.u, row.t - row.dt, row.dt))
-        return Linearized(row.u, x0, f0, r.out.transition_jacobian, gain, prepared.z,
-                          jax.jacfwd(prepared_z)(x0), h0, H)
+        return Linearized(row.u, x0, f0, r.out.transition_jacobian, gain, new.z, G, h0, H)
 
     lin = run_steps(lambda b, row: ekf.step(model, params, noise, b, row), init, steps, keep=keep)
     return steps._replace(u=lin)
@@ -111,7 +111,7 @@ def linearized_problem(problem: Problem) -> Problem:
     """``problem`` with :func:`linearized_model`, whose batches hold :func:`record`'s steps:
     its prior reads each log's own inputs (``Linearized.u``)."""
     if problem.model.reset is not None:
-        raise ValueError("the linearised gradient does not follow the model's resets")
+        raise ValueError("--gradient linearized does not follow the model's resets")
     belief = problem.initial_belief
     prior = None if belief is None else (
         lambda params, steps: belief(params, steps._replace(u=steps.u.u)))
