@@ -109,13 +109,17 @@ def record(model: StateSpaceModel, params: PyTree, noise, init: Gaussian, steps:
 
 def linearized_problem(problem: Problem) -> Problem:
     """``problem`` with :func:`linearized_model`, whose batches hold :func:`record`'s steps:
-    its prior reads each log's own inputs (``Linearized.u``)."""
+    its prior and the objectives' data-only terms read each log's own inputs
+    (``Linearized.u``, :attr:`tuning.objectives.Problem.log_steps`)."""
     if problem.model.reset is not None:
         raise ValueError("--gradient linearized does not follow the model's resets")
-    belief = problem.initial_belief
-    prior = None if belief is None else (
-        lambda params, steps: belief(params, steps._replace(u=steps.u.u)))
-    return Problem(linearized_model(problem.model), problem.param, prior)
+    return Problem(linearized_model(problem.model), problem.param, problem.initial_belief,
+                   log_steps=_log_steps)
+
+
+def _log_steps(steps: Steps) -> Steps:
+    """A log's own steps from :func:`record`'s (``Linearized.u`` holds its inputs)."""
+    return steps._replace(u=steps.u.u)
 
 
 def relinearizer(problem: Problem) -> Callable[[Theta, Batch], Batch]:

@@ -134,11 +134,21 @@ class Problem(NamedTuple):
     initial_belief: ``(params, steps) -> Gaussian`` for logs whose batch has ``init=None``
         (the biped: :func:`jaxest.biped.estimator.initial_belief`); None: ``batch.init``
         is required. A fitted P0 without ``p0_path`` replaces the prior's covariance.
+    log_steps: ``steps -> steps``, a log's own steps (its inputs as read) from the steps a
+        batch holds, which the prior and the data-only terms of an objective (the rate
+        objective's gyro) read; None: they are the same (not so for
+        :func:`tuning.linearized.linearized_problem`, whose batches hold its records).
     """
 
     model: StateSpaceModel
     param: Parameterization
     initial_belief: Callable[[PyTree, Steps], Gaussian] | None = None
+    log_steps: Callable[[Steps], Steps] | None = None
+
+
+def log_steps(problem: Problem, steps: Steps) -> Steps:
+    """``steps`` (a batch's, leading axes (B, T)) as the log's own (:attr:`Problem.log_steps`)."""
+    return steps if problem.log_steps is None else problem.log_steps(steps)
 
 
 def _tuned(problem: Problem, theta: Theta, batch: Batch):
@@ -147,7 +157,7 @@ def _tuned(problem: Problem, theta: Theta, batch: Batch):
     if batch.init is not None:
         init = batch.init
     elif problem.initial_belief is not None:
-        init = jax.vmap(problem.initial_belief)(params, batch.steps)
+        init = jax.vmap(problem.initial_belief)(params, log_steps(problem, batch.steps))
     else:
         raise ValueError("the batch has no init and the problem no initial_belief")
     P0 = problem.param.P0(theta)
@@ -531,7 +541,7 @@ def rate_objective(
 
     def objective(theta: Theta, batch: Batch) -> Array:
         est = _batch_scan(problem, theta, batch, per_step, None, remat_chunk)
-        measured = jax.vmap(measured_rate)(batch.steps)
+        measured = jax.vmap(measured_rate)(log_steps(problem, batch.steps))
         valid = valid_mask(batch.lengths, est.shape[1])
         return rate_penalty(est, measured, valid, tau_steps=tau_steps,
                             roughness_weight=roughness_weight, lag_weight=lag_weight)

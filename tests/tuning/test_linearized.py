@@ -15,7 +15,7 @@ from jaxest.core import Gaussian, Noise, ThetaConfig
 from tuning import FitConfig, Problem, fit, make_batch, nll_objective, parameterization
 from tuning import cli as C
 from tuning import linearized as L
-from tuning.biped import biped_parameterization
+from tuning.biped import biped_parameterization, biped_rate_objective
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 
@@ -24,7 +24,7 @@ def test_at_its_point_the_stand_in_is_the_filter_with_the_frozen_gradient():
     """The default biped estimator (z_full built from the last estimate, terrain states with
     a gated noise) on a 300-step stretch of a sample log, at a theta away from the presets:
     the stand-in's likelihood equals the EKF's and its gradient the EKF's with the Jacobians
-    held fixed (``differentiate_jacobians=False``)."""
+    held fixed (``differentiate_jacobians=False``), and so does the rate objective."""
     config = pipeline.estimator_config("robust")
     logs, src, steps, params = C.read_logs([str(ROOT / "data" / "walk.mcap")], config, None,
                                            False)
@@ -50,6 +50,10 @@ def test_at_its_point_the_stand_in_is_the_filter_with_the_frozen_gradient():
     assert scale > 0
     for a, b in leaves:
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * scale)
+    # an objective with a data-only term (the rate objective's gyro rates) reads the log's
+    # own inputs, not the records
+    rate = biped_rate_objective(L.linearized_problem(problem))(theta, data)
+    np.testing.assert_allclose(rate, biped_rate_objective(problem)(theta, batch), rtol=1e-12)
 
 
 def _body_fit(folder, *, stop_after=None, resume=False):
