@@ -184,11 +184,11 @@ def test_tune_choices_reach_tune_command_as_the_same_strings(monkeypatch, tmp_pa
             assert seen["objective"] == objective and type(seen["objective"]) is str
             assert seen["kind"] == kind and type(seen["kind"]) is str
             assert seen["remat_chunk"] == "auto"  # no --remat-chunk: tune_command decides
-            assert seen["gradient"] == "exact"
+            assert seen["gradient"] == "auto"  # tune_command resolves it
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--gradient", "frozen"])
     assert r.exit_code == 0 and seen["gradient"] == "frozen" and type(seen["gradient"]) is str
-    assert seen["relinearize_every"] == 10
+    assert seen["relinearize_every"] == 20
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--gradient", "linearized", "--relinearize-every", "5"])
     assert r.exit_code == 0 and seen["gradient"] == "linearized", r.output

@@ -31,9 +31,11 @@ from tuning.biped import BIPED_MODEL_PATHS, biped_parameterization, biped_rate_o
 
 OBJECTIVES = ("nll", "nll_all", "truth", "rate")
 LIKELIHOODS = ("nll", "nll_all")
-GRADIENTS = ("exact", "frozen", "linearized")
+GRADIENTS = ("auto", "exact", "frozen", "linearized")
 """How the tuning gradient treats the EKF's Jacobians: differentiated (exact), held fixed
-(frozen), or the Adam steps run on the filter's affine stand-in (:mod:`tuning.linearized`)."""
+(frozen), or the Adam steps run on the filter's affine stand-in (:mod:`tuning.linearized`);
+auto: linearized where the stand-in follows the options, else exact
+(:func:`resolve_gradient`)."""
 
 SCORED_STATES: dict[str, int] = {"phi_V": 0, "z_V": 1, "dphi_V": 3, "dz_V": 4, "dy_V": 5,
                                  "phi_S": 6, "z_S": 7, "dphi_S": 9, "dz_S": 10, "dx_S": 11}
@@ -224,11 +226,12 @@ class TuneOptions(NamedTuple):
     patience (early stopping on ``val``). Data and files: val (validation logs), resume /
     checkpoint (npz checkpoint to continue from / to write), remat_chunk (steps per
     rematerialised chunk of the backward pass; "auto" (default): :func:`auto_remat_chunk`;
-    None or 0: never). gradient: "exact", or "frozen" (the EKF's Jacobians held fixed under
-    differentiation, ``StateSpaceModel.differentiate_jacobians=False``: an approximate
-    gradient without the model's second derivatives, docs/tuning.md), or "linearized" (the
-    steps run on the EKF's affine stand-in, :mod:`tuning.linearized`, recorded again every
-    ``relinearize_every`` steps; noise and P0 only).
+    None or 0: never). gradient: "auto" (default: "linearized" where it follows the options,
+    else "exact", :func:`resolve_gradient`), "exact", "frozen" (the EKF's Jacobians held
+    fixed under differentiation, ``StateSpaceModel.differentiate_jacobians=False``: an
+    approximate gradient without the model's second derivatives, docs/tuning.md), or
+    "linearized" (the steps run on the EKF's affine stand-in, :mod:`tuning.linearized`,
+    recorded again every ``relinearize_every`` steps; noise and P0 only).
     """
 
     estimator: str = "robust"
@@ -257,8 +260,8 @@ class TuneOptions(NamedTuple):
     resume: str | None = None
     checkpoint: str | None = None
     remat_chunk: int | str | None = "auto"
-    gradient: str = "exact"
-    relinearize_every: int = 10
+    gradient: str = "auto"
+    relinearize_every: int = 20
 
 
 TAPE_BYTES_PER_STEP = 330e3
@@ -294,22 +297,38 @@ def auto_remat_chunk(logs: int, steps: int, memory: int | None = None, *,
     return REMAT_CHUNK if logs * steps * tape > memory / 4 else None
 
 
+def _linearized_refusal(o: TuneOptions, config: E.EstimatorConfig) -> str | None:
+    """Why ``--gradient linearized`` cannot run these options, or None."""
+    if o.model_params:
+        return "--gradient linearized fits noise only, not --model-param"
+    if config.acc_evaluation == "previous":
+        return "--gradient linearized needs acc_evaluation='predicted'"
+    return L.unsupported(E.make_model(config))  # resets, non-additive noise
+
+
+def resolve_gradient(o: TuneOptions, config: E.EstimatorConfig) -> str:
+    """``o.gradient``, with "auto" resolved: "linearized" (the Adam steps on the EKF's affine
+    stand-in, about 15x faster a step than exact on the sample logs, docs/tuning.md) where
+    it follows these options, else "exact" (a model parameter, resets,
+    ``acc_evaluation="previous"``)."""
+    if o.gradient != "auto":
+        return o.gradient
+    return "exact" if _linearized_refusal(o, config) else "linearized"
+
+
 def _gradient_problem(o: TuneOptions, config: E.EstimatorConfig, exact: O.Problem):
     """``(problem, relinearize)`` the objective and :func:`tuning.fit.fit` take for
-    ``o.gradient``, or why ``--gradient linearized`` cannot run these options (a message)."""
+    ``o.gradient`` (resolved), or why ``--gradient linearized`` cannot run these options (a
+    message)."""
     if o.gradient == "frozen":
         model = dataclasses.replace(exact.model, differentiate_jacobians=False)
         return exact._replace(model=model), None
     if o.gradient != "linearized":
         return exact, None
-    if o.model_params:
-        return "--gradient linearized fits noise only, not --model-param"
-    if config.acc_evaluation == "previous":
-        return "--gradient linearized needs acc_evaluation='predicted'"
-    try:
-        return L.linearized_problem(exact), L.relinearizer(exact)
-    except ValueError as exc:  # what the stand-in itself cannot follow (resets, noise)
-        return str(exc)
+    refusal = _linearized_refusal(o, config)
+    if refusal:
+        return refusal
+    return L.linearized_problem(exact), L.relinearizer(exact)
 
 
 def tune_command(
@@ -346,6 +365,7 @@ def tune_command(
                                            theta=o.theta, external_force=o.external_force,
                                            imu_mode=o.imu_mode, imu_notch=o.imu_notch,
                                            solver=o.solver)
+        o = o._replace(gradient=resolve_gradient(o, config))
         need_truth = o.objective == "truth"
         # hold mode re-uses each IMU sample at every step until the next: the likelihood
         # scores each sample once, at the step it arrived
@@ -441,7 +461,7 @@ def tune_command(
               if o.model_uncertainty else "")
     print(f"tuned {len(logs)} log(s){copies}, {int(train.steps.z.shape[1])} steps each "
           "(padded), "
-          f"objective {o.objective}, {res.step} optimiser steps"
+          f"objective {o.objective}, gradient {o.gradient}, {res.step} optimiser steps"
           + (" (stopped early)" if res.stopped_early else ""), file=stream)
     print(f"  train loss {fmt(res.initial_train_loss, res.final_train_loss)}", file=stream)
     if vbatch is not None:

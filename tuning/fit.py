@@ -70,7 +70,7 @@ class FitConfig(NamedTuple):
     checkpoint_every: int = 10
     stop_after: int | None = None
     progress: bool | str = False
-    relinearize_every: int = 10
+    relinearize_every: int = 20
 
 
 class FitResult(NamedTuple):

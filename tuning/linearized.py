@@ -107,12 +107,22 @@ def record(model: StateSpaceModel, params: PyTree, noise, init: Gaussian, steps:
     return steps._replace(u=lin)
 
 
+def unsupported(model: StateSpaceModel) -> str | None:
+    """Why the stand-in cannot follow ``model`` (resets, non-additive noise), or None."""
+    if not (model.additive_process_noise and model.additive_measurement_noise):
+        return "--gradient linearized needs additive process and measurement noise"
+    if model.reset is not None:
+        return "--gradient linearized does not follow the model's resets"
+    return None
+
+
 def linearized_problem(problem: Problem) -> Problem:
     """``problem`` with :func:`linearized_model`, whose batches hold :func:`record`'s steps:
     its prior and the objectives' data-only terms read each log's own inputs
     (``Linearized.u``, :attr:`tuning.objectives.Problem.log_steps`)."""
-    if problem.model.reset is not None:
-        raise ValueError("--gradient linearized does not follow the model's resets")
+    why = unsupported(problem.model)
+    if why:
+        raise ValueError(why)
     return Problem(linearized_model(problem.model), problem.param, problem.initial_belief,
                    log_steps=_log_steps)
 

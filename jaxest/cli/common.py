@@ -73,6 +73,7 @@ class SolverChoice(str, Enum):
 
 
 class GradientChoice(str, Enum):
+    auto = "auto"
     exact = "exact"
     frozen = "frozen"
     linearized = "linearized"

@@ -98,14 +98,21 @@ def test_remat_is_automatic_where_the_tape_would_not_fit(tmp_path, monkeypatch, 
         raise Stop
 
     monkeypatch.setattr(TC, "log_batch", log_batch)
-    # 2 logs x 200 steps x 330 kB = 132 MB: over a quarter of 0.4 GB, one log (66 MB) is not
+    # the exact gradient: 2 logs x 200 steps x 330 kB = 132 MB, over a quarter of 0.4 GB; one
+    # log (66 MB) is not; the stand-in (auto's choice here) 2 x 200 x 60 kB = 24 MB is not
     monkeypatch.setattr(TC, "physical_memory", lambda: 0.4 * GB)
-    for options, chunk in (({}, TC.REMAT_CHUNK), ({"batch_size": 1}, None),
+    exact = {"gradient": "exact"}
+    for options, chunk in ((exact, TC.REMAT_CHUNK), ({**exact, "batch_size": 1}, None),
+                           ({}, None), ({"gradient": "frozen"}, TC.REMAT_CHUNK),
                            ({"remat_chunk": 0}, None), ({"remat_chunk": None}, None),
                            ({"remat_chunk": 50}, 50)):
         with pytest.raises(Stop):
             tune_command(paths, str(tmp_path / "x.json"), **options)
         assert seen.pop() == chunk, options
+    monkeypatch.setattr(TC, "physical_memory", lambda: 0.08 * GB)  # 24 MB over 20 MB
+    with pytest.raises(Stop):
+        tune_command(paths, str(tmp_path / "x.json"))
+    assert seen.pop() == TC.REMAT_CHUNK
     for bad in (-1, "many", 2.5, True):
         assert tune_command(paths, str(tmp_path / "x.json"), remat_chunk=bad) == 2
         assert "--remat-chunk must be" in capsys.readouterr().err

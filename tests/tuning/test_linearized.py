@@ -98,3 +98,17 @@ def test_what_the_stand_in_cannot_follow_is_refused(tmp_path):
                           gradient="linearized", model_params=("c_cont",), steps=1,
                           progress=False)
     assert code == 2 and not (tmp_path / "t.json").exists()
+
+
+def test_auto_runs_the_stand_in_where_it_follows_the_options_and_exact_elsewhere():
+    robust = pipeline.estimator_config("robust")
+    auto = C.TuneOptions()
+    assert auto.gradient == "auto"
+    assert C.resolve_gradient(auto, robust) == "linearized"
+    assert C.resolve_gradient(auto, E.EstimatorConfig.thesis()) == "linearized"
+    assert C.resolve_gradient(auto._replace(model_params=("c_cont",)), robust) == "exact"
+    assert C.resolve_gradient(auto, dataclasses.replace(robust, reset=True)) == "exact"
+    assert C.resolve_gradient(auto, dataclasses.replace(robust, meas="ACC",
+                                                        acc_evaluation="previous")) == "exact"
+    for asked in ("exact", "frozen", "linearized"):  # what is asked for is what runs
+        assert C.resolve_gradient(auto._replace(gradient=asked), robust) == asked
