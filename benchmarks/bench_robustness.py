@@ -1,6 +1,6 @@
 """Estimates that stay right when the model is wrong: the held-out robustness benchmark.
 
-    python benchmarks/bench_robustness.py [--out bench-robust] [--quick]
+    python benchmarks/bench_robustness.py [--out bench-robust] [--set first|second] [--quick]
 
 Simulates the held-out logs of :data:`HOLDOUT` (20 s each, seeds and scenarios that played
 no part in any design or tuning choice; listed in the README), filters every log with
@@ -69,6 +69,18 @@ HOLDOUT: tuple[Spec, ...] = (
          kind="variant"),
 )
 """The held-out logs (20 s). Fixed before the last design choice; never used to tune."""
+
+
+def _reseeded(specs: tuple[Spec, ...], offset: int) -> tuple[Spec, ...]:
+    return tuple(s._replace(seed=s.seed + offset) for s in specs)
+
+
+SECOND: tuple[Spec, ...] = _reseeded(HOLDOUT, 20)
+"""A second held-out set (``--set second``): the same 18 scenarios with seeds 921-938, listed
+on 2026-12-25 before the floor's pull (``EstimatorConfig.floor_relax``) was made the default,
+after :data:`HOLDOUT` had been used to measure the estimators of the choices before it."""
+
+SETS = {"first": HOLDOUT, "second": SECOND}
 
 QUICK: tuple[Spec, ...] = (Spec("walk", 991), Spec("board", 992, kind="board"),
                            Spec("mass_1.1+inertia_2", 993, kind="parameters"))
@@ -262,8 +274,10 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench-robust", type=Path)
     ap.add_argument("--quick", action="store_true", help="8 s logs of 3 scenarios (smoke run)")
+    ap.add_argument("--set", default="first", choices=tuple(SETS),
+                    help="the held-out set: first (seeds 901-918) or second (921-938)")
     args = ap.parse_args(argv)
-    specs, duration = (QUICK, 8.0) if args.quick else (HOLDOUT, DURATION)
+    specs, duration = (QUICK, 8.0) if args.quick else (SETS[args.set], DURATION)
     return run(specs, duration, args.out)
 
 

@@ -40,6 +40,12 @@ brackets where they differ from the thesis's):
   foot swings (``swing_height``: the planned foot height of a full swing) that relaxes to the
   floor in the air (``ground_relax`` [s]), with the stance-gap rows
   (:func:`~jaxest.biped.estimator.stance_gaps`).
+* ``floor_relax`` [1.0 s], ``floor_scale`` [2 mm]: a standing foot's ground is pulled back
+  to the floor (the plan's ground) over ``floor_relax``, by a pull that gives way with the
+  offset, ``-(g / floor_relax) exp(-g^2 / (2 floor_scale^2))``: it holds a flat floor against
+  the small error each foothold adds (on long logs the height settled 0.7 mm low without it)
+  and leaves a real step alone (at 4 cm the pull is exp(-200)); None: no pull (files written
+  before it, which lack the key).
 * ``sole``: where a plane's contact points (edges of the sole seen along the other axis) meet
   the ground. ``"node"`` (the thesis): at the node points' height, blind to the other plane's
   tilt; ``"centre"``: at the sole's centre line, moved by the other plane's tilt; [``"corners"``]:
@@ -98,6 +104,8 @@ class EstimatorConfig:
     terrain: bool = True
     swing_height: float = 0.005
     ground_relax: float = 0.1
+    floor_relax: float | None = 1.0
+    floor_scale: float = 2e-3
     sole: Literal["node", "centre", "corners"] = "corners"
     pads_per_point: float = 1.0
     settled_prior: bool = True
@@ -182,7 +190,8 @@ def config_from_dict(d: dict) -> EstimatorConfig:
     of its ``"estimator"``; without that key (files written before jaxest's own estimator),
     the thesis's. Older spellings are read too: ``theta`` as the theta-method parameter (with
     ``solver``), ``imu_notch`` as the command line's ``off``/``auto``/frequencies,
-    ``sole_centre`` (true: ``sole="centre"``, false: ``"node"``); other keys (``n``, ``m``,
+    ``sole_centre`` (true: ``sole="centre"``, false: ``"node"``), a file with ``terrain`` but
+    no ``floor_relax`` as written before that pull (None); other keys (``n``, ``m``,
     ``source``) are ignored."""
     from jaxest.core.notch import parse_notch
 
@@ -192,6 +201,8 @@ def config_from_dict(d: dict) -> EstimatorConfig:
     kw: dict[str, Any] = {}
     if "sole_centre" in d and "sole" not in d:  # files written before ``sole``
         kw["sole"] = "centre" if d["sole_centre"] else "node"
+    if "terrain" in d and "floor_relax" not in d:  # written before the floor's pull
+        kw["floor_relax"] = None
     for f in dataclasses.fields(EstimatorConfig):
         if f.name not in d:
             continue

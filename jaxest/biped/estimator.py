@@ -223,6 +223,10 @@ def _transition_factory(config: EstimatorConfig):
             i = config.ground_index - N_BASE
             decay = 1.0 - jnp.minimum(u.swing * dt / config.ground_relax, 1.0)
             rest = rest.at[i:i + 2].multiply(decay)
+            if config.floor_relax is not None:  # a standing foot's: a pull that gives way
+                g = rest[i:i + 2]
+                pull = jnp.exp(-0.5 * (g / config.floor_scale) ** 2)
+                rest = rest.at[i:i + 2].add(-(1.0 - u.swing) * dt / config.floor_relax * pull * g)
         return jnp.concatenate([xV, xS, rest]), info
 
     return transition
