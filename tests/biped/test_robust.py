@@ -259,6 +259,32 @@ def test_terrain_states_walk_only_while_their_foot_swings():
             assert float(gain[gi + 1]) == 0.0
 
 
+def test_a_standing_foots_ground_is_pulled_to_the_floor_by_a_pull_that_gives_way():
+    """``floor_relax``/``floor_scale``: a standing foot's ground offset g moves by
+    -dt/floor_relax * g * exp(-g^2 / (2 floor_scale^2)) per step: 1 mm is pulled back, 4 cm (a
+    board) is left alone; a swinging foot only relaxes as before; ``floor_relax=None`` (and a
+    file written before the pull) has none."""
+    cfg = E.EstimatorConfig(imu_notch=None)
+    assert cfg.floor_relax == 1.0 and cfg.floor_scale == 2e-3
+    log = io.read_log(DATA / "walk.mcap")
+    steps = pipeline.steps_from_log(log, cfg)
+    params = pipeline.params_from_log(log, "SIM", cfg)
+    swing = np.asarray(steps.u.swing)
+    k = int(np.flatnonzero((swing[:, 0] == 0) & (swing[:, 1] == 0))[100])
+    row = jax.tree_util.tree_map(lambda a: a[k], steps)
+    gi, dt = cfg.ground_index, float(row.dt)
+    for c in (cfg, dataclasses.replace(cfg, floor_relax=None)):
+        model = E.make_model(c)
+        x = jnp.zeros(c.n).at[gi].set(1e-3).at[gi + 1].set(0.04)
+        x1 = np.asarray(model.transition(params, x, row.u, row.t - row.dt, row.dt)[0])
+        want = 1e-3 * (1.0 - dt * np.exp(-0.125)) if c.floor_relax else 1e-3
+        assert x1[gi] == pytest.approx(want, rel=1e-12) and x1[gi + 1] == 0.04
+    d = E.config_to_dict(cfg)
+    assert E.config_from_dict(d) == cfg
+    del d["floor_relax"]  # a tuned file written before the pull
+    assert E.config_from_dict(d).floor_relax is None
+
+
 def test_default_estimator_on_the_board_log():
     """The 4 cm board the plan does not know (data/board.mcap): the default estimator keeps
     the height within millimetres (the thesis's: 41-78 mm on the board, README), the terrain
