@@ -41,6 +41,9 @@ from tuning.objectives import Batch, Problem, _tuned
 from tuning.params import Theta
 
 
+NOISE_REFUSAL = "--gradient linearized needs additive process and measurement noise"
+
+
 class Linearized(NamedTuple):
     """One step of the affine stand-in (leading axis T in :class:`Steps`, (B, T) in a batch).
 
@@ -67,7 +70,7 @@ def linearized_model(model: StateSpaceModel) -> StateSpaceModel:
     """The affine model of the module docstring, reading each step's :class:`Linearized`
     from its input (cached per model, so that ``jit`` reuses its compilation)."""
     if not (model.additive_process_noise and model.additive_measurement_noise):
-        raise ValueError("--gradient linearized needs additive process and measurement noise")
+        raise ValueError(NOISE_REFUSAL)
 
     def transition(params, x, u, t, dt):
         return u.f0 + u.A @ (x - u.x0)
@@ -110,7 +113,7 @@ def record(model: StateSpaceModel, params: PyTree, noise, init: Gaussian, steps:
 def unsupported(model: StateSpaceModel) -> str | None:
     """Why the stand-in cannot follow ``model`` (resets, non-additive noise), or None."""
     if not (model.additive_process_noise and model.additive_measurement_noise):
-        return "--gradient linearized needs additive process and measurement noise"
+        return NOISE_REFUSAL
     if model.reset is not None:
         return "--gradient linearized does not follow the model's resets"
     return None
