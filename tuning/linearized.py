@@ -122,12 +122,14 @@ def unsupported(model: StateSpaceModel) -> str | None:
 def linearized_problem(problem: Problem) -> Problem:
     """``problem`` with :func:`linearized_model`, whose batches hold :func:`record`'s steps:
     its prior and the objectives' data-only terms read each log's own inputs
-    (``Linearized.u``, :attr:`tuning.objectives.Problem.log_steps`)."""
+    (``Linearized.u``, :attr:`tuning.objectives.Problem.log_steps`), and its update takes the
+    standard covariance form (``joseph=False``: a third cheaper; at the linearisation point
+    it gives the EKF's numbers to rounding)."""
     why = unsupported(problem.model)
     if why:
         raise ValueError(why)
     return Problem(linearized_model(problem.model), problem.param, problem.initial_belief,
-                   log_steps=_log_steps)
+                   log_steps=_log_steps, joseph=False)
 
 
 def _log_steps(steps: Steps) -> Steps:

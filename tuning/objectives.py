@@ -138,12 +138,15 @@ class Problem(NamedTuple):
         batch holds, which the prior and the data-only terms of an objective (the rate
         objective's gyro) read; None: they are the same (not so for
         :func:`tuning.linearized.linearized_problem`, whose batches hold its records).
+    joseph: the EKF's covariance update in Joseph form (default), or ``False``: the standard
+        form, about a third cheaper (:func:`jaxest.core.ekf.update`; the affine stand-in's).
     """
 
     model: StateSpaceModel
     param: Parameterization
     initial_belief: Callable[[PyTree, Steps], Gaussian] | None = None
     log_steps: Callable[[Steps], Steps] | None = None
+    joseph: bool = True
 
 
 def log_steps(problem: Problem, steps: Steps) -> Steps:
@@ -177,9 +180,11 @@ def scan_filter(
     extra: PyTree = None,
     remat_chunk: int | None = None,
     context: bool = False,
+    joseph: bool = True,
 ) -> PyTree:
     """Run the EKF over one log, keeping only ``per_step(posterior, out, extra_row)``
-    (with ``context``: ``per_step(posterior, out, extra_row, StepContext(...))``).
+    (with ``context``: ``per_step(posterior, out, extra_row, StepContext(...))``; ``joseph``:
+    :func:`jaxest.core.ekf.update`'s).
 
     steps: Steps with leading axis T; extra: PyTree with leading axis T (e.g. the truth) or
     None. Returns the stacked per-step outputs (leading axis T). ``remat_chunk``: see
@@ -192,8 +197,8 @@ def scan_filter(
                             StepContext(model, params, noise, r.prior, r.row))
         return per_step(r.posterior, r.out, r.extra)
 
-    return run_steps(lambda b, row: ekf.step(model, params, noise, b, row), init, steps,
-                     keep=keep, extra=extra, remat_chunk=remat_chunk)
+    return run_steps(lambda b, row: ekf.step(model, params, noise, b, row, joseph=joseph),
+                     init, steps, keep=keep, extra=extra, remat_chunk=remat_chunk)
 
 
 class StepContext(NamedTuple):
@@ -212,7 +217,7 @@ def _batch_scan(problem: Problem, theta: Theta, batch: Batch, per_step, extra,
                 remat_chunk: int | None, context: bool = False):
     noise, params, init = _tuned(problem, theta, batch)
     run = lambda p, i, s, e: scan_filter(problem.model, p, noise, i, s, per_step, e,  # noqa
-                                         remat_chunk, context)
+                                         remat_chunk, context, problem.joseph)
     args = (params, init, batch.steps, extra)
     if batch.steps.z.shape[0] == 1:  # one log: the same scan without vmap, half the tracing
         out = run(*jax.tree_util.tree_map(lambda a: a[0], args))

@@ -24,7 +24,7 @@ import math
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import cho_solve
+from jax.scipy.linalg import cho_solve, solve_triangular
 
 from jaxest.core.model import (
     StateSpaceModel,
@@ -110,10 +110,15 @@ def update(
     mask: Array,
     u: PyTree,
     t: Array,
+    *,
+    joseph: bool = True,
 ) -> tuple[Gaussian, Array, Array, Array, Array]:
     """Correction of eq. 3.18 in Joseph form, with a per-component mask.
 
-    z: (m,) measurement at time t; mask: (m,) bool.
+    z: (m,) measurement at time t; mask: (m,) bool. ``joseph=False``: the covariance as
+    ``P - W^T W`` with ``W = L^-1 Z P`` (L the Cholesky factor of S), the standard form
+    ``P - K S K^T``: the same covariance in exact arithmetic, about a third cheaper, without
+    the Joseph form's guarantee of a positive semi-definite result under rounding.
     Returns ``(posterior, innovation (m,), S (m, m), log_likelihood (), num_observed ())``.
     """
     x_pred, P_pred = predicted
@@ -125,10 +130,15 @@ def update(
     PZt = P_pred @ Z.T
     S = symmetrize(Z @ PZt + Rk)
     S_chol = jnp.linalg.cholesky(S)
-    K = cho_solve((S_chol, True), PZt.T).T  # (n, m) = P Z^T S^-1
+    if joseph:
+        K = cho_solve((S_chol, True), PZt.T).T  # (n, m) = P Z^T S^-1
+        IKZ = jnp.eye(x_pred.shape[-1], dtype=P_pred.dtype) - K @ Z
+        P_post = symmetrize(IKZ @ P_pred @ IKZ.T + K @ Rk @ K.T)
+    else:
+        W = solve_triangular(S_chol, PZt.T, lower=True)  # (m, n) = L^-1 Z P
+        K = solve_triangular(S_chol, W, lower=True, trans=1).T  # (n, m) = P Z^T S^-1
+        P_post = symmetrize(P_pred - W.T @ W)
     x_post = x_pred + K @ e
-    IKZ = jnp.eye(x_pred.shape[-1], dtype=P_pred.dtype) - K @ Z
-    P_post = symmetrize(IKZ @ P_pred @ IKZ.T + K @ Rk @ K.T)
 
     num_observed = jnp.sum(observed)
     ll = gaussian_log_likelihood(e, S_chol, num_observed)
@@ -141,9 +151,12 @@ def step(
     noise: Noise,
     belief: Gaussian,
     row: Steps,
+    *,
+    joseph: bool = True,
 ) -> tuple[Gaussian, StepOutput]:
     """One filter step: predict into step k with ``row.u``, then update with ``row.z``
-    (the model's hooks applied by :func:`jaxest.core.scan.filter_step`).
+    (the model's hooks applied by :func:`jaxest.core.scan.filter_step`; ``joseph``: see
+    :func:`update`).
 
     ``row`` is one row of :class:`Steps` (no time axis). Returns the posterior and the
     step's :class:`StepOutput`.
@@ -151,7 +164,7 @@ def step(
     return filter_step(
         model, params, belief, row,
         lambda b, r: predict(model, params, noise, b, r.u, r.t - r.dt, r.dt),
-        lambda p, r: update(model, params, noise, p, r.z, r.mask, r.u, r.t),
+        lambda p, r: update(model, params, noise, p, r.z, r.mask, r.u, r.t, joseph=joseph),
     )
 
 

@@ -11,7 +11,8 @@ import pytest
 from filterpy.kalman import KalmanFilter, rts_smoother as fp_rts
 
 from jaxest import examples as ex
-from jaxest.core import filter, rts_smoother, sqrt_filter
+from jaxest.core import ekf, filter, rts_smoother, sqrt_filter
+from jaxest.core.scan import run_steps, stack_result
 
 TOL = 1e-9
 
@@ -58,8 +59,15 @@ def random_mask(steps, seed=0, p_keep=0.5):
     return steps._replace(mask=jnp.asarray(mask))
 
 
+def standard_form_filter(model, params, noise, init, steps):
+    """The EKF with the standard covariance update (``ekf.update(joseph=False)``)."""
+    return stack_result(*run_steps(
+        lambda b, r: ekf.step(model, params, noise, b, r, joseph=False), init, steps))
+
+
 @pytest.mark.parametrize("masked", [False, True])
-@pytest.mark.parametrize("run", [filter, sqrt_filter], ids=["joseph", "sqrt"])
+@pytest.mark.parametrize("run", [filter, sqrt_filter, standard_form_filter],
+                         ids=["joseph", "sqrt", "standard"])
 def test_filter_equals_filterpy(system, masked, run):
     params, noise, prior, steps, _ = system
     if masked:
