@@ -41,9 +41,6 @@ from tuning.objectives import Batch, Problem, _tuned
 from tuning.params import Theta
 
 
-NOISE_REFUSAL = "--gradient linearized needs additive process and measurement noise"
-
-
 class Linearized(NamedTuple):
     """One step of the affine stand-in (leading axis T in :class:`Steps`, (B, T) in a batch).
 
@@ -68,9 +65,11 @@ class Linearized(NamedTuple):
 @functools.lru_cache(maxsize=None)
 def linearized_model(model: StateSpaceModel) -> StateSpaceModel:
     """The affine model of the module docstring, reading each step's :class:`Linearized`
-    from its input (cached per model, so that ``jit`` reuses its compilation)."""
-    if not (model.additive_process_noise and model.additive_measurement_noise):
-        raise ValueError(NOISE_REFUSAL)
+    from its input (cached per model, so that ``jit`` reuses its compilation). Raises
+    ValueError with :func:`unsupported`'s reason for a model it cannot follow."""
+    why = unsupported(model)
+    if why:
+        raise ValueError(why)
 
     def transition(params, x, u, t, dt):
         return u.f0 + u.A @ (x - u.x0)
@@ -113,7 +112,7 @@ def record(model: StateSpaceModel, params: PyTree, noise, init: Gaussian, steps:
 def unsupported(model: StateSpaceModel) -> str | None:
     """Why the stand-in cannot follow ``model`` (resets, non-additive noise), or None."""
     if not (model.additive_process_noise and model.additive_measurement_noise):
-        return NOISE_REFUSAL
+        return "--gradient linearized needs additive process and measurement noise"
     if model.reset is not None:
         return "--gradient linearized does not follow the model's resets"
     return None
@@ -124,10 +123,8 @@ def linearized_problem(problem: Problem) -> Problem:
     its prior and the objectives' data-only terms read each log's own inputs
     (``Linearized.u``, :attr:`tuning.objectives.Problem.log_steps`), and its update takes the
     standard covariance form (``joseph=False``: a third cheaper; at the linearisation point
-    it gives the EKF's numbers to rounding)."""
-    why = unsupported(problem.model)
-    if why:
-        raise ValueError(why)
+    it gives the EKF's numbers to rounding). Raises ValueError for a model it cannot follow
+    (:func:`unsupported`)."""
     return Problem(linearized_model(problem.model), problem.param, problem.initial_belief,
                    log_steps=_log_steps, joseph=False)
 
