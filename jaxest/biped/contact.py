@@ -35,9 +35,11 @@ derivatives (C.59–C.63, C.67–C.70) are used in the tests as independent refe
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import jaxest  # noqa: F401  (enables jax_enable_x64 before any array is created)
+import jax
 import jax.numpy as jnp
 
 from jaxest.biped.params import ContactParams
@@ -153,6 +155,40 @@ def normal_force(g_N: Array, dg_N: Array, cp: ContactParams) -> Array:
 # ----------------------------------------------------------------------------------------------
 # Tangential direction
 # ----------------------------------------------------------------------------------------------
+@partial(jax.custom_jvp, nondiff_argnums=(2,))
+def _odd_series(y: Array, n: Array, n_max: int) -> Array:
+    """y sum_{k=0}^{n} (-y^2)^k / (2k + 1) over k < n_max (eq. C.54 without its factor 2):
+    the polynomial in t = -y^2 by Estrin's scheme over all n_max coefficients at once (those
+    with k > n are exactly 0), log2(n_max) fused vector operations."""
+    t = -(y * y)
+    size = 1 << max(0, (int(n_max) - 1).bit_length())  # next power of two >= n_max
+    k = jnp.arange(size, dtype=jnp.float64)
+    coef = jnp.where((k <= n) & (k < n_max), 1.0 / (2.0 * k + 1.0), 0.0)  # (size,)
+    terms = jnp.broadcast_to(coef, t.shape + (size,))
+    power = t[..., None]  # t^(2^level)
+    while terms.shape[-1] > 1:  # Estrin: pairs c_even + c_odd * t^(2^level)
+        pairs = terms.reshape(terms.shape[:-1] + (terms.shape[-1] // 2, 2))
+        terms = pairs[..., 0] + pairs[..., 1] * power
+        power = power * power
+    return y * terms[..., 0]
+
+
+@_odd_series.defjvp
+def _odd_series_jvp(n_max: int, primals: tuple, tangents: tuple) -> tuple[Array, Array]:
+    """The derivative in closed form, a geometric sum: d/dy sum_{k<m} (-1)^k y^(2k+1)/(2k+1)
+    = sum_{k<m} (-y^2)^k = (1 - (-y^2)^m) / (1 + y^2) with m the number of terms kept. The
+    series is piecewise constant in n, so n has no derivative. Autodiff of Estrin's scheme
+    carried all n_max coefficients through every tangent (six under ``jax.jacfwd`` of a plane's
+    model), two thirds of the model's Jacobian; this is one power per point."""
+    y, n = primals
+    dy = tangents[0]
+    m = jax.lax.stop_gradient(jnp.clip(jnp.floor(n), -1.0, n_max - 1.0) + 1.0)  # terms kept
+    y2 = y * y
+    sign = 1.0 - 2.0 * jnp.mod(m, 2.0)  # (-1)^m
+    slope = (1.0 - sign * jnp.power(y2, jnp.maximum(m, 1.0))) / (1.0 + y2)
+    return _odd_series(y, n, n_max), jnp.where(m >= 1.0, slope, 0.0) * dy
+
+
 def arctan_series(x: Array, n: Array, *, n_max: int = N_SERIES_MAX) -> Array:
     """arctan(x) by the half-angle series of eq. C.52–C.54, truncated after the term k = n.
 
@@ -165,27 +201,14 @@ def arctan_series(x: Array, n: Array, *, n_max: int = N_SERIES_MAX) -> Array:
     Args:
         x: any shape. n: last index (scalar, may be a traced float; terms k > n are masked).
         n_max: static number of terms evaluated (k = 0 .. n_max-1); n >= n_max truncates.
-    Returns: array of x's shape. The polynomial in t = -y^2 is evaluated by Estrin's scheme
-    over all n_max coefficients at once (those with k > n are exactly 0): log2(n_max) fused
-    vector operations instead of a loop of n_max dependent steps, which is what made the
-    series the most expensive part of the contact law (a loop on CPU, and a long chain under
-    ``jax.jacfwd``). No powers of negative numbers, finite gradients everywhere.
+    Returns: array of x's shape. The value is Estrin's scheme over all n_max coefficients
+    (:func:`_odd_series`; a loop of n_max dependent steps was the most expensive part of the
+    contact law), its derivative the series' own closed form, a geometric sum. No powers of
+    negative numbers, finite derivatives of every order everywhere.
     """
     x = _f64(x)
     y = x / (1.0 + jnp.sqrt(1.0 + x * x))  # C.53
-    t = -(y * y)
-    n = _f64(n)
-    size = 1 << max(0, (int(n_max) - 1).bit_length())  # next power of two >= n_max
-    k = jnp.arange(size, dtype=jnp.float64)
-    coef = jnp.where((k <= n) & (k < n_max), 1.0 / (2.0 * k + 1.0), 0.0)  # (size,)
-    terms = jnp.broadcast_to(coef, t.shape + (size,))
-    power = t[..., None]  # t^(2^level)
-    while terms.shape[-1] > 1:  # Estrin: pairs c_even + c_odd * t^(2^level)
-        pairs = terms.reshape(terms.shape[:-1] + (terms.shape[-1] // 2, 2))
-        terms = pairs[..., 0] + pairs[..., 1] * power
-        power = power * power
-    s = terms[..., 0]
-    return 2.0 * y * s  # C.54
+    return 2.0 * _odd_series(y, _f64(n), int(n_max))  # C.54
 
 
 def friction_coefficient(

@@ -213,6 +213,29 @@ def test_arctan_series_vs_exact():
     np.testing.assert_allclose(-C.friction_coefficient(1e9, CP, exact=True), CP.mu0, rtol=1e-6)
 
 
+def test_arctan_series_derivatives_are_the_series_own():
+    """The series' closed-form derivative (a geometric sum) equals the derivative of the
+    truncated sum written out term by term, for no term, a few, the thesis's n, all 64 and
+    beyond (truncated at 64 terms); its second derivative matches finite differences of the
+    first (what a tuning gradient through the model's Jacobian needs)."""
+    x = jnp.concatenate([-jnp.logspace(-6, 4, 400), jnp.zeros(1), jnp.logspace(-6, 4, 400)])
+    y = x / (1 + jnp.sqrt(1 + x * x))
+    dy = jax.vmap(jax.grad(lambda v: v / (1 + jnp.sqrt(1 + v * v))))(x)
+    for n in (-1.0, 0.0, 3.0, float(CP.n), 63.0, 80.0):
+        m = int(min(max(np.floor(n) + 1, 0), C.N_SERIES_MAX))
+        plain = sum((-1) ** k * y ** (2 * k) for k in range(m)) if m else jnp.zeros_like(y)
+        d = jax.vmap(jax.grad(lambda v: C.arctan_series(v, n)))(x)
+        np.testing.assert_allclose(d, 2 * plain * dy, rtol=1e-10, atol=1e-300)
+        h = 1e-6
+        for x0 in (-3.0, -0.2, 0.0, 0.4, 5.0):
+            fd = (jax.grad(lambda v: C.arctan_series(v, n))(x0 + h)
+                  - jax.grad(lambda v: C.arctan_series(v, n))(x0 - h)) / (2 * h)
+            d2 = jax.grad(jax.grad(lambda v: C.arctan_series(v, n)))(x0)
+            np.testing.assert_allclose(d2, fd, rtol=1e-6, atol=1e-8)
+    assert not np.any(np.isnan(np.asarray(jax.jacfwd(jax.grad(
+        lambda v: C.arctan_series(v, CP.n)))(jnp.zeros(())))))
+
+
 def test_friction_monotone_odd_bounded():
     w = jnp.linspace(-1.0, 1.0, 20001)
     mu = np.asarray(C.friction_coefficient(w, CP))
