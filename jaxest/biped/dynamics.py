@@ -492,6 +492,92 @@ def f_kon(
     return jnp.concatenate([x[3:6], ddq])
 
 
+# ----------------------------------------------------------------------------------------------
+# The front plane's state function in components (what the estimators run)
+# ----------------------------------------------------------------------------------------------
+_RIGHT = (True, True, False, False)  # contact points A, B on the right foot, C, D on the left
+
+
+def _turn(c: Array, s: Array, a: Array, b: Array) -> tuple[Array, Array]:
+    """The front plane's rotation (B.2, about -x) of the in-plane components (y, z) = (a, b)."""
+    return c * a + s * b, c * b - s * a
+
+
+def f_front(x: Array, u: PlaneInput, t: Array, params: BipedParams, *, model: ModelName = "KON",
+            exact_friction: bool = False) -> Array:
+    """The front plane's state function (:func:`f_kon` / :func:`f_kms` with ``plane="V"``)
+    written out in the plane's two components (y, z), shape (6,).
+
+    The same equations (B.5-B.13, B.42-B.51, D.20-D.23, D.32-D.36, D.46, D.50), without the
+    3-vectors, 3 x 3 matrices and stacks of the thesis's notation, whose third component is
+    zero or unused in a plane: the rotation A_IT keeps x, omega_T x r is (dphi r_z, -dphi r_y),
+    only M_e's x component drives phi, and h, M^-1 h are expanded by hand. On CPU every
+    ``jnp.stack`` of those vectors was a separate kernel, under ``jax.jacfwd`` and in every
+    Newton pass; written out, the model and its Jacobian compile to a few fused loops. Equal
+    to :func:`f_kon` / :func:`f_kms` to rounding (``tests/biped/test_dynamics.py``), so the
+    side plane runs it too through :func:`as_front_plane`. Args and units as :func:`f_kon`;
+    ``u.geometry`` None takes the front plane's own (:func:`plane_geometry`).
+    """
+    del t
+    robot = params.robot
+    geo = plane_geometry(robot, "V") if u.geometry is None else u.geometry
+    x = _arr(x)
+    phi, z, h, dphi, dz, dh = (x[..., i] for i in range(6))
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    m, th = robot.m, geo.theta
+
+    def point(r_P, dr_P):  # point_in_I: I r_P, I dr_P (y, z)
+        ry, rz = _turn(c, s, r_P[..., 1], r_P[..., 2])
+        vy, vz = _turn(c, s, dr_P[..., 1] + dphi * r_P[..., 2], dr_P[..., 2] - dphi * r_P[..., 1])
+        return h + ry, z + rz, dh + vy, dz + vz
+
+    rcy, rcz, _, _ = point(_arr(u.r_com), _arr(u.dr_com))
+    rEy, rEz, drEy, drEz = point(_arr(u.r_E), _arr(u.dr_E))
+    rFy, rFz, drFy, drFz = point(_arr(u.r_F), _arr(u.dr_F))
+    ar, al = phi + u.alpha_r, phi + u.alpha_l
+    cr, sr, cl, sl = jnp.cos(ar), jnp.sin(ar), jnp.cos(al), jnp.sin(al)
+    F_ext = _arr(u.F_ext)
+    if str(model).upper() == "KON":  # D.32-D.36 at A, B, C, D (B.42-B.51)
+        right = jnp.asarray(_RIGHT)
+        foot = lambda a, b: jnp.where(right, a[..., None], b[..., None])  # noqa: E731
+        o = geo.contact
+        co, so, da = foot(cr, cl) * o, foot(sr, sl) * o, foot(dphi + u.dalpha_r, dphi + u.dalpha_l)
+        ry, rz = foot(rEy, rFy) + co, foot(rEz, rFz) - so
+        dry, drz = foot(drEy, drFy) - da * so, foot(drEz, drFz) - da * co
+        fN, fT = _contact.contact_forces(rz - u.ground, drz - u.dground,
+                                         jnp.broadcast_to(dry, jnp.shape(u.ground)),
+                                         params.contact, exact=exact_friction)
+        if fN.ndim > ry.ndim:  # ground (k, 4): k pads per point, summed
+            fN, fT = jnp.sum(fN, -2), jnp.sum(fT, -2)
+        Fy = jnp.sum(fT, -1) + F_ext[..., 1]
+        Fz = jnp.sum(fN, -1) + F_ext[..., 2] - m * robot.g
+        Mx = jnp.sum((ry - rcy[..., None]) * fN - (rz - rcz[..., None]) * fT, -1)
+    elif str(model).upper() == "KMS":  # D.20-D.23 with K, L (B.10, B.11)
+        FK, FL, MK, ML = (_arr(v) for v in (u.F_K, u.F_L, u.M_K, u.M_L))
+        oK, oL = geo.sensor[..., 0], geo.sensor[..., 1]
+        rKy, rKz = _turn(cr, sr, oK, robot.w)
+        rLy, rLz = _turn(cl, sl, oL, robot.w)
+        FKy, FKz = _turn(c, s, FK[..., 1], FK[..., 2])
+        FLy, FLz = _turn(c, s, FL[..., 1], FL[..., 2])
+        Fy = FKy + FLy + F_ext[..., 1]
+        Fz = FKz + FLz + F_ext[..., 2] - m * robot.g
+        Mx = (MK[..., 0] + ML[..., 0]
+              + (rEy + rKy - rcy) * FKz - (rEz + rKz - rcz) * FKy
+              + (rFy + rLy - rcy) * FLz - (rFz + rLz - rcz) * FLy)
+    else:
+        raise ValueError(f"model must be 'KMS' or 'KON', got {model!r}")
+    r, dr, ddr = _arr(u.r_com), _arr(u.dr_com), _arr(u.ddr_com)
+    # h of D.46: J_T^T (F_e - m A d) + J_R^T M_e, d = ddr + 2 w x dr + w x (w x r) in T
+    Ady, Adz = _turn(c, s, ddr[..., 1] + 2.0 * dphi * dr[..., 2] - dphi**2 * r[..., 1],
+                     ddr[..., 2] - 2.0 * dphi * dr[..., 1] - dphi**2 * r[..., 2])
+    vy, vz = Fy - m * Ady, Fz - m * Adz
+    k1 = r[..., 2] * c - r[..., 1] * s  # B.17
+    k2 = -r[..., 2] * s - r[..., 1] * c
+    h0 = -th * u.ddbeta + k1 * vy + k2 * vz - Mx
+    ddphi = (h0 - k2 * vz - k1 * vy) / th  # M^-1 h, D.50
+    return jnp.stack([dphi, dz, dh, ddphi, vz / m - k2 * ddphi, vy / m - k1 * ddphi], -1)
+
+
 @functools.lru_cache(maxsize=None)
 def state_function(
     model: ModelName,
@@ -507,11 +593,18 @@ def state_function(
     estimator's program calls it a dozen times per step (Newton iterations, Jacobians, the
     measurement model), and as a nested ``jit`` it is traced once and then transformed as a
     jaxpr, which cut the default estimator's tracing time by 40 %. It composes with
-    ``jit``/``vmap``/``jacfwd``/``grad`` like the plain function.
+    ``jit``/``vmap``/``jacfwd``/``grad`` like the plain function. The front plane's (with
+    ``mass_solve="closed"``, what both estimators run for both planes) is :func:`f_front`,
+    the same equations in components; the others are :func:`f_kon` / :func:`f_kms`.
     """
     kin._check_plane(plane)
     model_u = str(model).upper()
-    if model_u == "KMS":
+    if plane == "V" and mass_solve == "closed" and model_u in ("KMS", "KON"):
+
+        def f(x: Array, u: PlaneInput, t: Array, params: BipedParams) -> Array:
+            return f_front(x, u, t, params, model=model, exact_friction=exact_friction)
+
+    elif model_u == "KMS":
 
         def f(x: Array, u: PlaneInput, t: Array, params: BipedParams) -> Array:
             return f_kms(x, u, t, params, plane=plane, mass_solve=mass_solve)

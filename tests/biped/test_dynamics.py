@@ -564,3 +564,35 @@ def test_each_plane_is_the_front_plane_model_of_its_mirrored_input(model):
     g_own = jax.grad(lambda r: f_side(x, u, 0.0, PRM._replace(robot=r))[3])(R)
     for a, b in zip(g, g_own):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["KMS", "KON"])
+def test_the_front_plane_in_components_is_the_thesis_form(model):
+    """``f_front`` (what ``state_function(model, "V")`` and the estimators run) equals the
+    thesis-form :func:`f_kon` / :func:`f_kms` built of 3-vectors, in both planes (the side
+    plane through :func:`as_front_plane`), in and out of contact, on a ground raised under
+    some points or given per pad (k, 4), with a push, with the exact friction law, and in
+    the state Jacobian."""
+    rng = np.random.default_rng(11)
+    thesis = D.f_kon if model == "KON" else D.f_kms
+    for support in ("double", "single"):
+        for pads in (False, True):
+            x = random_state(rng)
+            ground = rng.uniform(-1e-3, 1e-3, (2, 4) if pads else 4)
+            u = random_input(rng, support)._replace(
+                F_ext=jnp.asarray(rng.uniform(-30, 30, 3)), ground=jnp.asarray(ground),
+                dground=jnp.asarray(rng.uniform(-1e-2, 1e-2, ground.shape)))
+            for plane in ("V", "S"):
+                for exact in ((False, True) if model == "KON" else (False,)):
+                    opt = {"exact_friction": exact} if model == "KON" else {}
+                    ref = lambda xx: thesis(xx, u, 0.0, PRM, plane=plane, **opt)  # noqa: E731
+                    uf = D.as_front_plane(u, R, plane)
+                    new = lambda xx: D.f_front(xx, uf, 0.0, PRM, model=model, **opt)  # noqa: E731
+                    np.testing.assert_allclose(new(x), ref(x), rtol=1e-13, atol=1e-12)
+                    np.testing.assert_allclose(jax.jacfwd(new)(x), jax.jacfwd(ref)(x),
+                                               rtol=1e-11, atol=1e-8)
+            # no geometry: the front plane's own
+            np.testing.assert_allclose(D.f_front(x, u, 0.0, PRM, model=model),
+                                       thesis(x, u, 0.0, PRM, plane="V"), rtol=1e-13, atol=1e-12)
+    with pytest.raises(ValueError, match="model"):
+        D.f_front(x, u, 0.0, PRM, model="KOM")
