@@ -109,8 +109,16 @@ def stance_switch(
 
 
 def _switch(config: "EstimatorConfig", x: Array, u: "BipedInput") -> Array:
-    return stance_switch(x, u.switch_shift, u.switch_yaw, tilt=config.switch_tilt,
-                         height=config.switch_height, force_index=config.force_index)
+    """:func:`stance_switch` at the steps where the plan switches (a nonzero shift or yaw),
+    the estimate untouched elsewhere. At zero shift and yaw the switch is the identity, value
+    and derivative, exactly, so the ``cond`` changes no result; it skips the switch's sixty
+    or so kernels on the other steps of a log (under ``vmap`` both branches run)."""
+    def switch(x):
+        return stance_switch(x, u.switch_shift, u.switch_yaw, tilt=config.switch_tilt,
+                             height=config.switch_height, force_index=config.force_index)
+
+    switching = jnp.any(u.switch_shift != 0.0) | (u.switch_yaw != 0.0)
+    return jax.lax.cond(switching, switch, lambda x: x, x)
 
 
 # --------------------------------------------------------------------------- the model

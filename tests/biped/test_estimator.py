@@ -1,6 +1,8 @@
 """The assembled biped estimator on a synthetic standing log: stance switch, measurement
 models, extensions (the thesis's findings on walking logs are in test_findings.py)."""
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -79,6 +81,31 @@ def test_stance_switch_is_eq_3_38_3_39():
     n_old = np.array([np.tan(x[6]), np.tan(x[0])])
     n_new = np.array([np.tan(yt[6]), np.tan(yt[0])])
     np.testing.assert_allclose(n_new, R @ n_old, rtol=1e-12)
+
+
+def test_the_switch_is_applied_only_where_the_plan_switches():
+    """``_switch`` (a ``cond``) gives :func:`stance_switch`'s result, value and Jacobian,
+    on a step with a shift or a yaw, and the estimate itself, bit for bit, on the others."""
+    rng = np.random.default_rng(2)
+    x = jnp.asarray(rng.normal(size=16)) * 0.1
+    cfg = E.EstimatorConfig()
+
+    class U(NamedTuple):
+        switch_shift: jnp.ndarray
+        switch_yaw: jnp.ndarray
+
+    for shift, yaw in (([0.3, -0.1], 0.4), ([0.0, 0.2], 0.0), ([0.0, 0.0], -0.1)):
+        u = U(jnp.asarray(shift), jnp.asarray(yaw))
+        ref = lambda v: E.stance_switch(v, u.switch_shift, u.switch_yaw,  # noqa: E731
+                                        tilt=cfg.switch_tilt, height=cfg.switch_height,
+                                        force_index=cfg.force_index)
+        np.testing.assert_array_equal(E._switch(cfg, x, u), ref(x))
+        np.testing.assert_array_equal(jax.jacfwd(lambda v: E._switch(cfg, v, u))(x),
+                                      jax.jacfwd(ref)(x))
+        assert not np.array_equal(np.asarray(ref(x)), np.asarray(x))
+    u = U(jnp.zeros(2), jnp.zeros(()))
+    np.testing.assert_array_equal(E._switch(cfg, x, u), x)
+    np.testing.assert_array_equal(jax.jacfwd(lambda v: E._switch(cfg, v, u))(x), jnp.eye(16))
 
 
 def test_standing_estimate_stays_at_the_contact_equilibrium(full_run):
