@@ -15,16 +15,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import time
 from pathlib import Path
 
 os.environ.setdefault("JAXEST_CACHE_DIR", "off")
 
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 
 from jaxest import io, pipeline  # noqa: E402
 from jaxest.biped import estimator as E  # noqa: E402
+from bench_step import chunk_times  # noqa: E402  (this folder)
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 CHUNK = pipeline.CHUNK
@@ -45,24 +44,7 @@ def _inputs(log: io.Log, config: E.EstimatorConfig):
 
 def step_times(name: str, rounds: int) -> dict[str, tuple[float, float]]:
     """(min, median) µs per step of one chunk of ``data/NAME.mcap``, per variant."""
-    log = io.read_log(DATA / f"{name}.mcap")
-    progs, args = {}, {}
-    for label, config in variants().items():
-        steps, params, noise = _inputs(log, config)
-        c = 1 if steps.z.shape[0] > CHUNK else 0
-        seg, pb, belief = pipeline._stack_batch([steps], [params], (c + 1) * CHUNK)
-        seg = jax.tree_util.tree_map(lambda a: a[:, c * CHUNK:], seg)
-        args[label] = (pb, noise, belief, seg)
-        fn, _key = pipeline.chunk_program(config)
-        progs[label] = jax.jit(fn).lower(*args[label]).compile()
-    times: dict[str, list[float]] = {k: [] for k in progs}
-    for _ in range(rounds):
-        for k, prog in progs.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(prog(*args[k]))
-            times[k].append(time.perf_counter() - t0)
-    return {k: (1e6 * min(v) / CHUNK, 1e6 * float(np.median(v)) / CHUNK)
-            for k, v in times.items()}
+    return {k: (a, b) for k, (a, b, _) in chunk_times(variants(), name, rounds).items()}
 
 
 def accuracy(path: Path) -> tuple[dict[str, float], dict[str, float]]:
