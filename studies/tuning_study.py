@@ -11,7 +11,9 @@
    (other seeds, and scenarios the training set does not have: a harder push, the board,
    wrong mass, wrong contact); logs are cached as MCAP files under ``OUT/logs``.
 2. Fits, from the thesis's SIM presets (tables F.5/F.6), the estimator's diagonal Q per plane
-   and multipliers on the contact stiffness and damping by Adam through the filter, and R for
+   (with ``--model-params c_cont,d_cont`` also multipliers on the contact stiffness and
+   damping; the default fits what ``jaxest tune`` fits by default, the noise) by Adam through
+   the filter, and R for
    the objectives named in ``--fit-r`` (default ``auto``, ``jaxest tune``'s own choice,
    :func:`tuning.cli.default_fit_r`: the likelihoods under the thesis's z_full/z_acc, whose
    R the thesis set by hand; under the default estimator's IMU model R is the sensors' level
@@ -213,11 +215,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap.add_argument("--train-duration", type=float, default=2.0, help="[s] per training log")
     ap.add_argument("--test-duration", type=float, default=4.0, help="[s] per test log")
     ap.add_argument("--objectives", default="truth,nll")
-    ap.add_argument("--model-params", default="c_cont,d_cont",
-                    help="model parameters fitted as multipliers too ('' for Q and R only)")
-    ap.add_argument("--gradient", default="exact", choices=GRADIENTS,
-                    help="the fits' gradient: exact, or with the EKF's Jacobians held fixed "
-                         "(jaxest tune --gradient frozen)")
+    ap.add_argument("--model-params", default="",
+                    help="model parameters fitted as multipliers too, e.g. c_cont,d_cont "
+                         "(default: none, Q and R only, as jaxest tune)")
+    ap.add_argument("--gradient", default="auto", choices=GRADIENTS,
+                    help="the fits' gradient, as jaxest tune --gradient (default auto: the "
+                         "EKF's affine stand-in where it can follow the options, else exact)")
     ap.add_argument("--fit-r", default="auto",
                     help="objectives (comma-separated) that fit R too; the others keep the "
                          "presets' R ('' none; auto: jaxest tune's default, "
