@@ -2,22 +2,24 @@
 
 The ``mcap`` package's writer spends about 5 us of Python per message (record objects, a
 buffer per field); a 10-minute estimate with its health topics is over a million messages.
-This writer builds each chunk's records with one ``struct.pack`` per message and writes the
+This writer packs the message headers of a block of messages as one numpy array and writes the
 chunk, its message indexes and the summary (schemas, channels, statistics, chunk and
 metadata indexes, summary offsets, footer) of the MCAP specification
 (https://mcap.dev/spec) itself, with the chunk, data-section and summary CRCs. The files are
 read back by the ``mcap`` package's readers, :func:`jaxest.io.read_log` and, in the tests,
 the TypeScript ``@mcap/core`` reader that Foxglove uses.
 
-This module imports the standard library, ``zstandard`` and ``lz4`` only.
+This module imports the standard library, numpy, ``zstandard`` and ``lz4`` only.
 """
 
 from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Iterable, Mapping, Sequence
-from typing import BinaryIO
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from typing import BinaryIO, NamedTuple
+
+import numpy as np
 
 MAGIC = b"\x89MCAP0\r\n"
 HEADER, FOOTER, SCHEMA, CHANNEL, MESSAGE, CHUNK, MESSAGE_INDEX, CHUNK_INDEX = range(1, 9)
@@ -55,6 +57,77 @@ def _compressor(compression: str):
     raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
 
 
+_HEADER = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"),
+                    ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8")])
+assert _HEADER.itemsize == _MESSAGE.size  # packed, as the specification lays it out
+
+
+class _Block(NamedTuple):
+    """Consecutive messages of one chunk: channel ids, log times, sequence numbers, payload
+    lengths and record offsets in the chunk, each (n,), and the n payloads."""
+
+    cid: np.ndarray
+    t: np.ndarray
+    number: np.ndarray
+    lengths: np.ndarray
+    offset: np.ndarray
+    payloads: Sequence[bytes]
+
+    def records(self) -> list[bytes]:
+        """The message records: one header array for the block, then its payloads."""
+        n = len(self.payloads)
+        head = np.empty(n, _HEADER)
+        head["opcode"] = MESSAGE
+        head["length"] = 22 + self.lengths
+        head["channel"] = self.cid
+        head["sequence"] = self.number
+        head["log_time"] = self.t
+        head["publish_time"] = self.t
+        raw = head.tobytes()
+        w = _MESSAGE.size
+        parts: list[bytes] = [b""] * (2 * n)
+        parts[0::2] = [raw[i:i + w] for i in range(0, n * w, w)]
+        parts[1::2] = self.payloads
+        return parts
+
+
+def _numbered(cids, times, payloads: Sequence[bytes], seq: np.ndarray) -> _Block | None:
+    """A block of messages with their sequence numbers (``seq``: each channel's next one,
+    advanced here) and record offsets from 0; None when it is empty."""
+    n = len(payloads)
+    if n == 0:
+        return None
+    cid, t = np.asarray(cids, np.int64), np.asarray(times, np.int64)
+    if cid.shape != (n,) or t.shape != (n,):
+        raise ValueError(f"a block of {n} messages needs ({n},) channel ids and times")
+    number = np.empty(n, np.int64)
+    for c in np.unique(cid).tolist():
+        mine = cid == c
+        k = int(np.count_nonzero(mine))
+        number[mine] = seq[c] + np.arange(k)
+        seq[c] += k
+    lengths = np.fromiter(map(len, payloads), np.int64, n)
+    return _Block(cid, t, number, lengths, np.zeros(n, np.int64), payloads)
+
+
+def _cut(block: _Block, size: int, chunk_size: int) -> Iterator[tuple[_Block, int]]:
+    """The block cut where chunks close (after the message that crosses ``chunk_size``),
+    starting in a chunk of ``size`` bytes: ``(piece with its record offsets in its chunk,
+    that chunk's size after it)``; a size >= chunk_size closes the chunk."""
+    rec = _MESSAGE.size + block.lengths
+    n, s = rec.shape[0], 0
+    while s < n:
+        ends = size + np.cumsum(rec[s:])
+        e = s + min(int(np.searchsorted(ends, chunk_size, "left")) + 1, n - s)
+        piece = _Block(block.cid[s:e], block.t[s:e], block.number[s:e], block.lengths[s:e],
+                       ends[:e - s] - rec[s:e], block.payloads[s:e])
+        size = int(ends[e - s - 1])
+        yield piece, size
+        if size >= chunk_size:
+            size = 0
+        s = e
+
+
 class _Out:
     """The file with its position and the running CRC of the data section."""
 
@@ -73,7 +146,7 @@ def write(
     f: BinaryIO,
     schemas: Sequence[tuple[str, str, bytes]],
     channels: Sequence[tuple[int, str, str]],
-    messages: Iterable[tuple[int, int, bytes]],
+    messages: Iterable[tuple[np.ndarray, np.ndarray, Sequence[bytes]]],
     metadata: Mapping[str, Mapping[str, str]] | None = None,
     *,
     compression: str = "zstd",
@@ -86,8 +159,10 @@ def write(
         schemas: ``(name, encoding, data)`` per schema; schema ids are 1, 2, ... in order.
         channels: ``(schema index into schemas, topic, message_encoding)``; channel ids are
             0, 1, ... in order.
-        messages: ``(channel id, log_time ns, data)`` in log_time order; publish_time is
-            log_time, sequence counts per channel from 0.
+        messages: blocks of messages in log_time order, each ``(channel ids (n,), log_times
+            [ns] (n,), n payloads)``; publish_time is log_time, sequence counts per channel
+            from 0. Blocks of thousands of messages keep the Python work per message to a
+            few list operations (the headers are packed as one numpy array a block).
         metadata: metadata records, ``{name: {key: value}}``.
         compression: chunk compression, "zstd", "lz4" or "none".
         chunk_size: uncompressed bytes of records per chunk (a chunk closes after the
@@ -107,18 +182,18 @@ def write(
         out.write(r)
 
     n_ch = len(channels)
-    seq = [0] * n_ch
-    counts = [0] * n_ch
+    seq = np.zeros(n_ch, np.int64)  # the next sequence number of each channel
     chunk_indexes: list[bytes] = []
-    parts: list[bytes] = []
-    size = 0
-    index: list[list[tuple[int, int]]] = [[] for _ in range(n_ch)]
+    chunk: list[_Block] = []  # the current chunk's messages, block by block
+    size = 0  # its records' bytes
     t_first = t_last = None
-    start = end = 0
 
     def flush() -> None:
-        nonlocal parts, size, index
-        records = b"".join(parts)
+        nonlocal chunk, size
+        blocks = chunk
+        chunk, size = [], 0
+        records = b"".join(part for blk in blocks for part in blk.records())
+        start, end = int(blocks[0].t[0]), int(blocks[-1].t[-1])
         data = compress(records) if compress is not None else records
         body = (_U64.pack(start) + _U64.pack(end) + _U64.pack(len(records))
                 + _U32.pack(zlib.crc32(records)) + _string(name) + _U64.pack(len(data)) + data)
@@ -126,37 +201,34 @@ def write(
         chunk_len = out.pos - chunk_at
         offsets = {}
         index_at = out.pos
-        for cid, entries in enumerate(index):
-            if entries:
-                pairs = b"".join(_U64.pack(t) + _U64.pack(o) for t, o in entries)
-                offsets[cid] = out.write(_record(MESSAGE_INDEX, _U16.pack(cid)
-                                                 + _U32.pack(len(pairs)) + pairs))
+        cid = np.concatenate([blk.cid for blk in blocks])
+        pairs_all = np.stack([np.concatenate([blk.t for blk in blocks]),
+                              np.concatenate([blk.offset for blk in blocks])], -1).astype("<u8")
+        for c in range(n_ch):
+            pairs = pairs_all[cid == c].tobytes()  # (log_time, offset) in log_time order
+            if pairs:
+                offsets[c] = out.write(_record(MESSAGE_INDEX, _U16.pack(c)
+                                               + _U32.pack(len(pairs)) + pairs))
         offset_map = b"".join(_U16.pack(c) + _U64.pack(o) for c, o in offsets.items())
         chunk_indexes.append(_record(CHUNK_INDEX, _U64.pack(start) + _U64.pack(end)
                                      + _U64.pack(chunk_at) + _U64.pack(chunk_len)
                                      + _U32.pack(len(offset_map)) + offset_map
                                      + _U64.pack(out.pos - index_at) + _string(name)
                                      + _U64.pack(len(data)) + _U64.pack(len(records))))
-        parts, size, index = [], 0, [[] for _ in range(n_ch)]
 
-    pack = _MESSAGE.pack
-    for cid, t, data in messages:
-        if not parts:
-            start = t
-        rec = pack(MESSAGE, 22 + len(data), cid, seq[cid], t, t)
-        index[cid].append((t, size))
-        parts.append(rec)
-        parts.append(data)
-        size += 31 + len(data)
-        seq[cid] += 1
-        counts[cid] += 1
-        end = t
-        t_first = t if t_first is None else t_first
-        t_last = t
-        if size >= chunk_size:
-            flush()
-    if parts:
+    for cids, times, payloads in messages:
+        block = _numbered(cids, times, payloads, seq)
+        if block is None:
+            continue
+        t_first = int(block.t[0]) if t_first is None else t_first
+        t_last = int(block.t[-1])
+        for piece, size in _cut(block, size, chunk_size):
+            chunk.append(piece)
+            if size >= chunk_size:
+                flush()
+    if chunk:
         flush()
+    counts = seq.tolist()
 
     metadata_indexes = []
     for key, values in (metadata or {}).items():

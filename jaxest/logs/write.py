@@ -13,6 +13,7 @@ This module imports numpy and (optionally) ``orjson``; never JAX.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -134,6 +135,54 @@ def _rows(arrays: Sequence[np.ndarray], idx: np.ndarray, block: int = 1024
         yield from zip(sel.tolist(), zip(*[a[sel].tolist() for a in arrays], strict=True))
 
 
+def _json_values(a: np.ndarray) -> list[bytes] | None:
+    """The JSON text of each row of a (n,) or (n, k) numeric array, as ``orjson`` writes it
+    inside an object (non-finite floats as ``null``), from one ``orjson.dumps`` of the whole
+    block: no Python object per number. None for other shapes (or without orjson)."""
+    if _orjson is None or a.ndim > 2 or a.shape[0] == 0:
+        return None
+    if a.dtype.isnative and (a.dtype == np.float64 or a.dtype.kind in "biu"):  # as tolist()
+        text = _orjson.dumps(np.ascontiguousarray(a), option=_orjson.OPT_SERIALIZE_NUMPY)
+    else:  # e.g. float32: its float64 value, as before
+        text = _orjson.dumps(a.tolist())
+    if a.ndim == 1:  # b"[1.0,2.0]": numbers hold no comma
+        return text[1:-1].split(b",")
+    if a.shape[1] == 0:
+        return [b"[]"] * a.shape[0]
+    # b"[[1.0,2.0],[3.0,4.0]]": a row holds no bracket
+    return [b"[" + r + b"]" for r in text[2:-2].split(b"],[")]
+
+
+def _json_objects(names: Sequence[str], arrays: Sequence[np.ndarray], idx: np.ndarray,
+                  extra: Callable[[int], dict] | None = None, block: int = 1024
+                  ) -> Iterator[bytes]:
+    """The JSON bytes of ``{names[j]: arrays[j][i]} | extra(i)`` for each i of ``idx``, in
+    order, block by block (bounded memory); byte for byte what :func:`_dumps` writes for that
+    dict, built from each field's block of values (:func:`_json_values`), about 4x faster
+    for a 10-minute estimate's million messages."""
+    keys = [(b"{" if j == 0 else b",") + _dumps(str(n)) + b":" for j, n in enumerate(names)]
+
+    def tail(i: int) -> bytes:  # extra's keys follow the arrays' (dict.update)
+        e = extra(i)  # type: ignore[misc]
+        return b"," + _dumps(e)[1:] if e else b"}"
+
+    for s in range(0, idx.shape[0], block):
+        sel = idx[s : s + block]
+        cols = [_json_values(a[sel]) for a in arrays]
+        if not names or any(c is None for c in cols):  # the general path, one dict a row
+            for i, row in _rows(arrays, sel, block):
+                d = dict(zip(names, row, strict=True))
+                if extra is not None:
+                    d.update(extra(i))
+                yield _dumps(d)
+            continue
+        parts: list[Any] = []
+        for k, c in zip(keys, cols, strict=True):
+            parts += [itertools.repeat(k), c]
+        parts.append(itertools.repeat(b"}") if extra is None else map(tail, sel.tolist()))
+        yield from map(b"".join, zip(*parts))
+
+
 class _Stream(NamedTuple):
     """One topic to write: its times and a generator of message payloads (internal)."""
 
@@ -158,14 +207,7 @@ def _json_stream(
     ``extra(idx[i])``)."""
     names = list(names)
 
-    def gen() -> Iterator[bytes]:
-        for i, row in _rows(arrays, idx):
-            d = dict(zip(names, row, strict=True))
-            if extra is not None:
-                d.update(extra(i))
-            yield _dumps(d)
-
-    return _Stream(topic, schema, schema_data, t_ns, gen())
+    return _Stream(topic, schema, schema_data, t_ns, _json_objects(names, arrays, idx, extra))
 
 
 def _write_mcap(
@@ -200,11 +242,15 @@ def _write_mcap(
         channels.append((schema_of[key], s.topic, "json"))
     gens = [s.payloads for s in streams]
 
-    def messages() -> Iterator[tuple[int, int, bytes]]:  # block by block: bounded memory
-        for b in range(0, order.shape[0], 1 << 16):
+    def messages() -> Iterator[tuple[np.ndarray, np.ndarray, list[bytes]]]:
+        for b in range(0, order.shape[0], 1 << 16):  # block by block: bounded memory
             o = order[b:b + (1 << 16)]
-            for j, tn in zip(which[o].tolist(), times[o].tolist(), strict=True):
-                yield j, tn, next(gens[j])
+            w = which[o]
+            payloads = np.empty(o.shape[0], object)
+            for j in np.unique(w).tolist():  # each stream's next payloads, where they fall
+                mine = np.flatnonzero(w == j)
+                payloads[mine] = list(itertools.islice(gens[j], mine.shape[0]))
+            yield w, times[o], payloads.tolist()
 
     meta = {name: {str(k): str(v) for k, v in data.items()} for name, data in metadata.items()}
     with atomic_path(path) as tmp, open(tmp, "wb") as f:

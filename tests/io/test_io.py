@@ -1047,33 +1047,32 @@ def test_atomic_path_helper(tmp_path):
 
 
 def test_failed_write_leaves_existing_output_untouched(tmp_path, monkeypatch):
-    T = 300
+    T = 3000  # three blocks of messages
     z6, z3 = np.zeros((T, 6)), np.zeros((T, 3))
     p = tmp_path / "est.mcap"
     jio.write_estimate(p, T0 + np.arange(T) * STEP, z6, z6, z6, z6, z3, z3)
     before = p.read_bytes()
 
     calls = {"n": 0}
-    real = write._dumps
+    real = write._json_values
 
-    def failing(obj):
+    def failing(a):  # one call per field and block of messages
         calls["n"] += 1
-        if calls["n"] > 150:  # fail in the middle of the message stream
+        if calls["n"] > 8:  # fail in the middle of the message stream
             raise OSError("disk full (simulated)")
-        return real(obj)
+        return real(a)
 
-    monkeypatch.setattr(write, "_dumps", failing)
+    monkeypatch.setattr(write, "_json_values", failing)
     with pytest.raises(OSError, match="disk full"):
         jio.write_estimate(p, T0 + np.arange(T) * STEP, z6 + 1, z6, z6, z6, z3, z3)
-    assert calls["n"] > 150
+    assert calls["n"] > 8
     assert p.read_bytes() == before
     assert os.listdir(tmp_path) == ["est.mcap"]
 
-    calls["n"] = -(10**9)
     d = _arrays()
     log_path = tmp_path / "log.mcap"
     with pytest.raises(OSError):
-        calls["n"] = 100
+        calls["n"] = 5
         jio.write_log(log_path, d)
     assert os.listdir(tmp_path) == ["est.mcap"]
 
