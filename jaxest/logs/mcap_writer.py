@@ -47,7 +47,10 @@ def _compressor(compression: str):
     if compression == "zstd":
         import zstandard
 
-        return "zstd", zstandard.ZstdCompressor().compress
+        # level 1, not the library's 3: on jaxest's JSON chunks it is both faster (a
+        # 10-minute estimate's 390 MB of records: 0.7 s instead of 1.6) and smaller
+        # (116 MB instead of 131; the log itself 131 instead of 136), and reads faster
+        return "zstd", zstandard.ZstdCompressor(level=1).compress
     if compression == "lz4":
         import lz4.frame
 
