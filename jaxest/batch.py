@@ -58,7 +58,7 @@ import jaxest
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
 from jaxest.core import health as H
-from jaxest.core.types import Steps
+from jaxest.core.data import StepRows
 
 FORMAT = "jaxest.estimate/1"
 STATUSES = ("done", "diverged", "up to date", "refused", "failed")
@@ -386,8 +386,8 @@ def _release_freed_memory() -> None:
 
 
 def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str], None]
-              ) -> Outcome | tuple[str, io.Log, Steps, Any]:
-    """Read and prepare one log: ``(preset source, Log, Steps, params)``, or the
+              ) -> Outcome | tuple[str, io.Log, StepRows, Any]:
+    """Read and prepare one log: ``(preset source, Log, StepRows, params)``, or the
     :class:`Outcome` of a refused log (bad input, named by the reader) or a failed one (a
     bug, which must not stop the batch). The reader's warnings go to ``warn``."""
     model_kms = settings.config.model == "KMS"
@@ -403,7 +403,8 @@ def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str],
     _release_freed_memory()  # the decoded messages, before the steps are built
     try:
         source = pipeline.source_preset(lg, settings.preset)
-        steps = pipeline.steps_from_log(lg, settings.config, settings.max_hold)
+        # made a chunk at a time as the filter runs: not the whole log's steps in memory
+        steps = pipeline.step_rows_from_log(lg, settings.config, settings.max_hold)
         params = pipeline.params_from_log(lg, source, settings.config, settings.tuned)
     except Exception as exc:  # noqa: BLE001
         return Outcome(str(log), str(target), "failed",

@@ -84,25 +84,52 @@ def steps_from_log(
     therefore pure predictions (their measurement mask is False). ``None`` holds forever
     (the thesis). Default :data:`jaxest.io.DROPOUT_S`, the reader's dropout threshold.
     """
-    steps = _steps_from_log(log, config)
+    steps = E.prepare_steps(**_prepare_arguments(log, config))
+    ok = _fresh_imu(log, max_hold)
+    return steps if ok is None else steps._replace(mask=np.asarray(steps.mask) & ok[:, None])
+
+
+def step_rows_from_log(
+    log: io.Log, config: E.EstimatorConfig, max_hold: float | None = io.DROPOUT_S
+) -> core_data.StepRows:
+    """:func:`steps_from_log` made a window of rows at a time
+    (:class:`jaxest.core.data.StepRows`, :func:`jaxest.biped.steps.prepare_step_rows`): what
+    :func:`estimate_steps` needs of a long log, one chunk at a time, without the whole log's
+    steps in memory (0.3 GB for 10 minutes)."""
+    rows = E.prepare_step_rows(**_prepare_arguments(log, config))
+    ok = _fresh_imu(log, max_hold)
+    if ok is None:
+        return rows
+
+    def masked(s: int, e: int) -> Steps:
+        steps = rows.rows(s, e)
+        return steps._replace(mask=np.asarray(steps.mask) & ok[s:e, None])
+
+    return core_data.StepRows(rows.length, masked)
+
+
+def _fresh_imu(log: io.Log, max_hold: float | None) -> np.ndarray | None:
+    """(T,) bool: the steps at most ``max_hold`` after the last usable IMU sample (None:
+    every step, ``max_hold`` None)."""
     if max_hold is None:
-        return steps
+        return None
     m = np.asarray(log.imu_mask, bool)
     last = np.maximum.accumulate(np.where(m, np.arange(m.shape[0]), -1))
     t = np.asarray(log.t)
     age = np.where(last >= 0, t - t[np.maximum(last, 0)], np.inf)
-    return steps._replace(mask=np.asarray(steps.mask) & (age <= max_hold)[:, None])
+    return age <= max_hold
 
 
-def _steps_from_log(log: io.Log, config: E.EstimatorConfig) -> Steps:
+def _prepare_arguments(log: io.Log, config: E.EstimatorConfig) -> dict:
+    """The arguments of :func:`jaxest.biped.steps.prepare_steps` for ``log``."""
     kms = config.model == "KMS"
-    return E.prepare_steps(
-        log.plan(), log.imu(), log.imu_mask, log.t, log.dt, config,
+    return dict(
+        plan=log.plan(), imu=log.imu(), imu_mask=log.imu_mask, t=log.t, dt=log.dt,
+        config=config,
         ft_right={"force": log.ft_right_force, "torque": log.ft_right_torque} if kms else None,
         ft_left={"force": log.ft_left_force, "torque": log.ft_left_torque} if kms else None,
         ft_mask=(log.ft_right_mask & log.ft_left_mask) if kms else None,
-        g=float(log.robot.get("g", 9.81)),
-    )
+        g=float(log.robot.get("g", 9.81)))
 
 
 def imu_notches(log: io.Log, config: E.EstimatorConfig) -> str | None:
@@ -296,7 +323,7 @@ def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int 
 
 
 def estimate_steps(
-    steps_list: Sequence[Steps],
+    steps_list: Sequence[Steps | core_data.StepRows],
     params_list: Sequence[E.EstimatorParams],
     noise: Noise,
     config: E.EstimatorConfig,
@@ -312,13 +339,14 @@ def estimate_steps(
     after each chunk if given. Every log
     gets per-step health flags and a summary (:mod:`jaxest.core.health`, thresholds
     ``health_config``); with ``config.reset`` a diverged filter restarts from the prior.
-    Memory: the padded batch is built one chunk at a time (from ``steps_list``), the filter
-    holds one chunk of full covariances per log (chunk x n^2 floats); smoothing keeps every
-    chunk's full result on the host until the backward pass.
+    Memory: the padded batch is built one chunk at a time (from ``steps_list``; a
+    :class:`~jaxest.core.data.StepRows` log, :func:`step_rows_from_log`, makes only that
+    chunk's steps), the filter holds one chunk of full covariances per log (chunk x n^2
+    floats); smoothing keeps every chunk's full result on the host until the backward pass.
     """
     model = _model(config)
     B = len(steps_list)
-    lengths = [int(s.z.shape[0]) for s in steps_list]
+    lengths = [core_data.steps_length(s) for s in steps_list]
     n_chunks = max(1, -(-max(lengths) // chunk))
     first, params, belief = _stack_batch(steps_list, params_list, chunk)
     cols: list[np.ndarray] = []  # the lean outputs (B, n_chunks * chunk, ...), filled per chunk

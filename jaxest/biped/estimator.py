@@ -43,7 +43,8 @@ from jaxest.biped.config import (  # noqa: F401  (re-exported)
     noise_preset,
 )
 from jaxest.biped.params import BipedParams
-from jaxest.biped.steps import BipedInput, ImuStep, prepare_steps  # noqa: F401  (re-exported)
+from jaxest.biped.steps import (  # noqa: F401  (re-exported)
+    BipedInput, ImuStep, prepare_step_rows, prepare_steps)
 from jaxest.core.model import StateSpaceModel
 from jaxest.core.theta import ThetaInfo, theta_step
 from jaxest.core.types import Array, Gaussian, Steps

@@ -7,7 +7,7 @@ the sensor directly.
 
 from __future__ import annotations
 
-from typing import Literal, NamedTuple
+from typing import Callable, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +17,7 @@ import jaxest  # noqa: F401  (float64)
 from jaxest.biped import dynamics as dyn
 from jaxest.biped import imu as imu_mod
 from jaxest.biped.config import EstimatorConfig
-from jaxest.core.data import make_steps, map_rows_host
+from jaxest.core.data import StepRows, make_steps, map_rows_host, map_rows_lazy
 from jaxest.core.notch import notch_imu
 from jaxest.core.types import Array, Steps
 
@@ -115,6 +115,46 @@ def prepare_steps(
     that is the same at every step (KON's zero wrenches, a flat plan's ground) is a read-only
     broadcast view of one row, so a 10-minute log's steps take 0.2 GB instead of 0.32.
     """
+    layout = StepsLayout.of(config)
+    host, T = _host_rows(plan, imu, imu_mask, t, dt, config, ft_right, ft_left, ft_mask)
+    if T == 0:
+        return _steps_arrays(layout, float(g), *host(0, 0))
+    # One program per (layout, padded length), and one for every log longer than a block;
+    # the steps stay on the host; the filter moves them to the device one chunk at a time.
+    return map_rows_host(lambda h: _prepare_program(layout, float(g), *h), host, T,
+                         multiple=_PREPARE_BLOCK)
+
+
+def prepare_step_rows(
+    plan: dict,
+    imu: dict,
+    imu_mask: Array,
+    t: Array,
+    dt: Array,
+    config: EstimatorConfig = EstimatorConfig(),
+    *,
+    ft_right: dict | None = None,
+    ft_left: dict | None = None,
+    ft_mask: Array | None = None,
+    g: float = 9.81,
+) -> StepRows:
+    """:func:`prepare_steps` made a window of rows at a time
+    (:class:`~jaxest.core.data.StepRows`), for a filter that runs in time chunks: the
+    notches and sample indices are computed for the whole log here, the rows of a window
+    when it is asked for, in the blocks :func:`prepare_steps` computes
+    (:func:`~jaxest.core.data.map_rows_lazy`: the same programs, bit for bit the same rows;
+    one block of up to 16384 rows held at a time)."""
+    layout = StepsLayout.of(config)
+    host, T = _host_rows(plan, imu, imu_mask, t, dt, config, ft_right, ft_left, ft_mask)
+    return StepRows(T, map_rows_lazy(lambda h: _prepare_program(layout, float(g), *h), host, T,
+                                     multiple=_PREPARE_BLOCK))
+
+
+def _host_rows(plan: dict, imu: dict, imu_mask: Array, t: Array, dt: Array,
+               config: EstimatorConfig, ft_right: dict | None, ft_left: dict | None,
+               ft_mask: Array | None) -> tuple[Callable[[int, int], tuple], int]:
+    """``(host, T)``: ``host(s, e)`` the prepare program's inputs of steps s .. e, gathered
+    on the host (numpy), for a log of T steps (:func:`prepare_steps`' arguments)."""
     mask = np.asarray(imu_mask, bool)
     finite = np.all(np.isfinite(np.asarray(imu["orientation"])), -1) & np.all(
         np.isfinite(np.asarray(imu["linear_acceleration"])), -1) & np.all(
@@ -150,14 +190,7 @@ def prepare_steps(
         return ({k: v[s:e] for k, v in plan.items()}, sample(last[s:e]), sample(prev[s:e]),
                 *held, rows[s:e], t[s:e], dt[s:e])
 
-    T = mask.shape[0]
-    layout = StepsLayout.of(config)
-    if T == 0:
-        return _steps_arrays(layout, float(g), *host(0, 0))
-    # One program per (layout, padded length), and one for every log longer than a block;
-    # the steps stay on the host; the filter moves them to the device one chunk at a time.
-    return map_rows_host(lambda h: _prepare_program(layout, float(g), *h), host, T,
-                         multiple=_PREPARE_BLOCK)
+    return host, int(mask.shape[0])
 
 
 _PREPARE_BLOCK = 1024

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -74,32 +74,57 @@ def stack_steps(logs: Sequence[Steps], length: int | None = None) -> tuple[Steps
 def stack_steps_host(logs: Sequence[Steps], length: int | None = None
                      ) -> tuple[Steps, np.ndarray]:
     """:func:`stack_steps` as numpy arrays on the host (e.g. to slice chunks from)."""
-    lengths = np.array([s.z.shape[0] for s in logs])
+    lengths = np.array([steps_length(s) for s in logs])
     T = int(lengths.max()) if length is None else int(length)
     if T < lengths.max():
         raise ValueError(f"length={T} is shorter than the longest log ({lengths.max()} steps)")
     return window_steps_host(logs, 0, T), lengths
 
 
-def window_steps_host(logs: Sequence[Steps], start: int, length: int) -> Steps:
+class StepRows(NamedTuple):
+    """A log's :class:`Steps` made on demand, a window of rows at a time: ``rows(s, e)`` gives
+    steps ``s .. e`` (numpy, 0 <= s < e <= length). A filter that runs in time chunks
+    (:func:`window_steps_host`) then holds one chunk of them instead of the whole log's: on a
+    10-minute biped log, 0.3 GB. :func:`all_rows` makes the whole Steps."""
+
+    length: int
+    rows: Callable[[int, int], Steps]
+
+
+def steps_length(steps: Steps | StepRows) -> int:
+    """The number of steps T of :class:`Steps` or :class:`StepRows`."""
+    return steps.length if isinstance(steps, StepRows) else int(steps.z.shape[0])
+
+
+def all_rows(steps: Steps | StepRows) -> Steps:
+    """The whole :class:`Steps` (a :class:`StepRows`' every row)."""
+    return steps.rows(0, steps.length) if isinstance(steps, StepRows) else steps
+
+
+def window_steps_host(logs: Sequence[Steps | StepRows], start: int, length: int) -> Steps:
     """Rows ``start .. start + length`` of every log as one batch (B, length, ...) on the
     host (numpy), as :func:`stack_steps` pads them: a row past a log's end repeats its last
     row with every mask False. One time chunk of a batch without the padded copy of whole
-    logs, which a 10-minute log would make 400 MB large."""
-    lengths = np.array([s.z.shape[0] for s in logs])
+    logs, which a 10-minute log would make 400 MB large; a :class:`StepRows` log makes only
+    the rows of the window."""
+    lengths = np.array([steps_length(s) for s in logs])
+    windows = []  # each log's real rows of the window, or its last row past its end
+    for s, n in zip(logs, lengths.tolist()):
+        a, b = min(start, n - 1), min(start + length, n)
+        windows.append(s.rows(a, b) if isinstance(s, StepRows)
+                       else jax.tree_util.tree_map(lambda x: x[a:b], s))
+    reals = [max(0, min(n - start, length)) for n in lengths.tolist()]
 
     def stacked(*leaves) -> np.ndarray:  # one copy, on the host: no XLA program per leaf
         first = np.asarray(leaves[0])
         out = np.empty((len(leaves), length) + first.shape[1:], first.dtype)
-        for b, a in enumerate(leaves):
+        for b, (a, real) in enumerate(zip(leaves, reals)):
             a = np.asarray(a)
-            n = a.shape[0]
-            real = max(0, min(n - start, length))
-            out[b, :real] = a[start:start + real]
-            out[b, real:] = a[n - 1]  # the last row repeated
+            out[b, :real] = a[:real]
+            out[b, real:] = a[-1]  # the log's last row repeated
         return out
 
-    batch = jax.tree_util.tree_map(stacked, *logs)
+    batch = jax.tree_util.tree_map(stacked, *windows)
     valid = (start + np.arange(length))[None, :] < lengths[:, None]
     return batch._replace(mask=batch.mask & valid[..., None])
 
@@ -129,7 +154,7 @@ def map_rows_host(program: Callable[[PyTree], PyTree], rows: Callable[[int, int]
     as a read-only broadcast view of its first row, which holds no memory per row (e.g. the
     zero wrenches of a model that reads none); slice or copy it, never write to it.
     """
-    size = block if T > block else -(-T // multiple) * multiple
+    size = _block_rows(T, multiple, block)
     slots: list[np.ndarray | None] = []
     treedef = None
     for s in range(0, T, size):
@@ -143,6 +168,42 @@ def map_rows_host(program: Callable[[PyTree], PyTree], rows: Callable[[int, int]
     assert treedef is not None, "map_rows_host needs T > 0"
     return jax.tree_util.tree_unflatten(treedef, [
         np.broadcast_to(a, (T,) + a.shape[1:]) if a.shape[0] != T else a for a in slots])
+
+
+def _block_rows(T: int, multiple: int, block: int) -> int:
+    """The rows of each call of :func:`map_rows_host` and :func:`map_rows_lazy`."""
+    return block if T > block else -(-T // multiple) * multiple
+
+
+def map_rows_lazy(program: Callable[[PyTree], PyTree], rows: Callable[[int, int], PyTree],
+                  T: int, *, multiple: int = 1024, block: int = 16384
+                  ) -> Callable[[int, int], PyTree]:
+    """:func:`map_rows_host` on demand: a function ``(s, e) -> rows s .. e`` of the result
+    (numpy, 0 <= s < e <= T), computed in :func:`map_rows_host`'s blocks (the same calls,
+    so bit for bit its rows) and holding the last block only: windows that move forward
+    through the rows, as a chunked filter's do, compute each block once."""
+    size = _block_rows(T, multiple, block)
+    last: dict[int, PyTree] = {}  # {block index: its rows}
+
+    def block_of(k: int) -> PyTree:
+        if k not in last:
+            last.clear()
+            s, e = k * size, min((k + 1) * size, T)
+            out = jax.device_get(program(pad_rows_host(rows(s, e), size)))
+            last[k] = jax.tree_util.tree_map(lambda a: np.asarray(a)[: e - s], out)
+        return last[k]
+
+    def window(s: int, e: int) -> PyTree:
+        if not 0 <= s < e <= T:
+            raise ValueError(f"rows {s} .. {e} of {T}")
+        parts = [jax.tree_util.tree_map(lambda a, k=k: a[max(s - k * size, 0):e - k * size],
+                                        block_of(k))
+                 for k in range(s // size, (e - 1) // size + 1)]
+        if len(parts) == 1:
+            return parts[0]
+        return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)
+
+    return window
 
 
 def _collect_rows(slot: np.ndarray | None, T: int, s: int, rows: np.ndarray) -> np.ndarray:

@@ -121,7 +121,8 @@ def test_standing_estimate_stays_at_the_contact_equilibrium(full_run):
 def test_a_long_log_is_prepared_in_blocks_with_the_same_rows():
     """A log longer than a block (16,384 steps) is prepared block by block on the host: its
     rows equal those of a short log's (first block) and of the same inputs started later
-    (second, padded block), and KON's zero wrenches hold one row of memory."""
+    (second, padded block), and KON's zero wrenches hold one row of memory; the rows made on
+    demand (``prepare_step_rows``, windows within and across blocks) are the same."""
     T, k = 17_000, 16_000
     plan, imu, mask, t, dt = standing_log(T)
     plan["com_position"] = plan["com_position"] + 0.01 * np.sin(t)[:, None]  # not constant
@@ -138,6 +139,12 @@ def test_a_long_log_is_prepared_in_blocks_with_the_same_rows():
         np.testing.assert_array_equal(a[:2500], h)
         np.testing.assert_array_equal(a[k + 10:], tl[10:])
     assert long.u.V.F_K.strides[0] == 0 and long.u.V.r_com.strides[0] != 0
+    rows = E.prepare_step_rows(plan, imu, mask, t, dt, config)  # the same, on demand
+    assert rows.length == T
+    for s, e in ((0, 1024), (16_000, 17_000), (16_999, 17_000)):
+        window = jax.tree_util.tree_leaves(rows.rows(s, e))
+        for a, w in zip(jax.tree_util.tree_leaves(long), window):
+            np.testing.assert_array_equal(a[s:e], w)
 
 
 def test_z_full_is_the_trapezoidal_integral_from_the_last_estimate():

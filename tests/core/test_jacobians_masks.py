@@ -19,7 +19,8 @@ from jaxest.core import (
     stack_steps,
     update,
 )
-from jaxest.core.data import map_rows_host, stack_steps_host, window_steps_host
+from jaxest.core.data import (StepRows, map_rows_host, map_rows_lazy, stack_steps_host,
+                              steps_length, window_steps_host)
 
 
 def central_jacobian(fun, x, eps=1e-6):
@@ -227,6 +228,44 @@ def test_row_blocks_give_the_whole_result_and_share_constant_leaves():
     short = map_rows_host(program, rows, 100, multiple=8, block=256)
     assert (104, 3) in traced  # a short input: one call, padded to a multiple of 8
     np.testing.assert_array_equal(short["sin"], whole["sin"][:100])
+
+
+def test_rows_on_demand_are_the_blocks_rows_one_block_at_a_time():
+    """``map_rows_lazy`` gives any window of ``map_rows_host``'s result, bit for bit (windows
+    inside a block, across blocks, at the end), calling the program once per block when the
+    windows move forward; :class:`StepRows` windows of a batch equal the whole Steps'."""
+    T = 1000
+    x = np.random.default_rng(1).normal(size=(T, 3))
+    calls = []
+
+    @jax.jit
+    def program(rows):
+        return {"sin": jnp.sin(rows[:, :2]), "sum": rows.sum(axis=1)}
+
+    def rows(s, e):
+        calls.append((s, e))
+        return x[s:e]
+
+    whole = map_rows_host(program, rows, T, multiple=8, block=256)
+    calls.clear()
+    window = map_rows_lazy(program, rows, T, multiple=8, block=256)
+    for s, e in ((0, 100), (100, 256), (250, 600), (600, 1000), (999, 1000)):
+        got = window(s, e)
+        for k in whole:
+            np.testing.assert_array_equal(got[k], whole[k][s:e])
+    assert calls == [(0, 256), (256, 512), (512, 768), (768, 1000)]  # each block once
+    with pytest.raises(ValueError, match="rows 5 .. 5 of 1000"):
+        window(5, 5)
+
+    params, noise, prior = ex.random_linear_system(jax.random.PRNGKey(7), n=4, m=3, p=2)
+    logs = [ex.simulate_linear(jax.random.PRNGKey(10 + i), params, noise, prior, T=T)[0]
+            for i, T in enumerate((30, 45))]
+    lazy = [StepRows(steps_length(s), lambda a, b, s=s: jax.tree_util.tree_map(
+        lambda v: np.asarray(v)[a:b], s)) for s in logs]
+    for start in (0, 16, 32, 48):
+        for got, want in zip(jax.tree_util.tree_leaves(window_steps_host(lazy, start, 16)),
+                             jax.tree_util.tree_leaves(window_steps_host(logs, start, 16))):
+            np.testing.assert_array_equal(got, want)
 
 
 def test_prepare_update_builds_measurements_from_the_last_estimate():
