@@ -71,7 +71,7 @@ def stack_steps(logs: Sequence[Steps], length: int | None = None) -> tuple[Steps
     return jax.device_put(batch), jax.device_put(lengths)
 
 
-def stack_steps_host(logs: Sequence[Steps], length: int | None = None
+def stack_steps_host(logs: Sequence[Steps | StepRows], length: int | None = None
                      ) -> tuple[Steps, np.ndarray]:
     """:func:`stack_steps` as numpy arrays on the host (e.g. to slice chunks from)."""
     lengths = np.array([steps_length(s) for s in logs])
@@ -85,7 +85,7 @@ class StepRows(NamedTuple):
     """A log's :class:`Steps` made on demand, a window of rows at a time: ``rows(s, e)`` gives
     steps ``s .. e`` (numpy, 0 <= s < e <= length). A filter that runs in time chunks
     (:func:`window_steps_host`) then holds one chunk of them instead of the whole log's: on a
-    10-minute biped log, 0.3 GB. :func:`all_rows` makes the whole Steps."""
+    10-minute biped log, 0.3 GB."""
 
     length: int
     rows: Callable[[int, int], Steps]
@@ -94,11 +94,6 @@ class StepRows(NamedTuple):
 def steps_length(steps: Steps | StepRows) -> int:
     """The number of steps T of :class:`Steps` or :class:`StepRows`."""
     return steps.length if isinstance(steps, StepRows) else int(steps.z.shape[0])
-
-
-def all_rows(steps: Steps | StepRows) -> Steps:
-    """The whole :class:`Steps` (a :class:`StepRows`' every row)."""
-    return steps.rows(0, steps.length) if isinstance(steps, StepRows) else steps
 
 
 def window_steps_host(logs: Sequence[Steps | StepRows], start: int, length: int) -> Steps:

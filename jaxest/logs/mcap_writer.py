@@ -96,7 +96,7 @@ class _Block(NamedTuple):
 
 def _numbered(cids, times, payloads: Sequence[bytes], seq: np.ndarray) -> _Block | None:
     """A block of messages with their sequence numbers (``seq``: each channel's next one,
-    advanced here) and record offsets from 0; None when it is empty."""
+    advanced here; the offsets are :func:`_cut`'s); None when it is empty."""
     n = len(payloads)
     if n == 0:
         return None

@@ -158,8 +158,8 @@ def _json_objects(names: Sequence[str], arrays: Sequence[np.ndarray], idx: np.nd
                   ) -> Iterator[bytes]:
     """The JSON bytes of ``{names[j]: arrays[j][i]} | extra(i)`` for each i of ``idx``, in
     order, block by block (bounded memory); byte for byte what :func:`_dumps` writes for that
-    dict, built from each field's block of values (:func:`_json_values`), about 4x faster
-    for a 10-minute estimate's million messages."""
+    dict, built from each field's block of values (:func:`_json_values`) with no Python
+    object per number (docs/logs.md, "Writing", has the timings)."""
     keys = [(b"{" if j == 0 else b",") + _dumps(str(n)) + b":" for j, n in enumerate(names)]
 
     def tail(i: int) -> bytes:  # extra's keys follow the arrays' (dict.update)
