@@ -354,19 +354,22 @@ def estimate_steps(
     if progress is not None:  # before the first chunk, which compiles on first use
         progress(0, n_chunks * (2 if smooth else 1))
     run = None if smooth else _chunk_program(config, (params, noise, belief, first))
+    seg = first  # one chunk of the padded batch at a time: no padded copy of the whole logs
     for c in range(n_chunks):
-        # one chunk of the padded batch at a time: no padded copy of the whole logs
-        seg = first if c == 0 else core_data.window_steps_host(steps_list, c * chunk, chunk)
         if smooth:
             res = _batch_filter(model, *cache.committed((params, noise, belief, seg)))
             belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
-            lean = jax.device_get(_batch_lean(res, seg, params.gamma))
-            fulls.append(jax.device_get(res))
+            running = (_batch_lean(res, seg, params.gamma), res)
         else:
             assert run is not None  # built above when not smoothing
             *lean, last_mean, last_cov = run(params, noise, belief, seg)
             belief = Gaussian(last_mean, last_cov)
-            lean = jax.device_get(tuple(lean))
+            running = (tuple(lean), None)
+        if c + 1 < n_chunks:  # the next chunk's steps, made on the host while this one runs
+            seg = core_data.window_steps_host(steps_list, (c + 1) * chunk, chunk)
+        lean = jax.device_get(running[0])
+        if smooth:
+            fulls.append(jax.device_get(running[1]))
         if not cols:
             cols = [np.empty((B, n_chunks * chunk) + a.shape[2:], a.dtype) for a in lean]
         for col, a in zip(cols, lean):
