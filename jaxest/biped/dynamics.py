@@ -574,7 +574,9 @@ def f_front(x: Array, u: PlaneInput, t: Array, params: BipedParams, *, model: Mo
     k1 = r[..., 2] * c - r[..., 1] * s  # B.17
     k2 = -r[..., 2] * s - r[..., 1] * c
     h0 = -th * u.ddbeta + k1 * vy + k2 * vz - Mx
-    ddphi = (h0 - k2 * vz - k1 * vy) / th  # M^-1 h, D.50
+    # M^-1 h, D.50. The k1 vy + k2 vz terms cancel in exact arithmetic; kept, so that the
+    # rounding is f_kon's (written as -ddbeta - Mx / theta the estimates move by 7e-10)
+    ddphi = (h0 - k2 * vz - k1 * vy) / th
     return jnp.stack([dphi, dz, dh, ddphi, vz / m - k2 * ddphi, vy / m - k1 * ddphi], -1)
 
 

@@ -149,25 +149,31 @@ def map_rows_host(program: Callable[[PyTree], PyTree], rows: Callable[[int, int]
     as a read-only broadcast view of its first row, which holds no memory per row (e.g. the
     zero wrenches of a model that reads none); slice or copy it, never write to it.
     """
-    size = _block_rows(T, multiple, block)
+    size, run = _row_blocks(program, rows, T, multiple, block)
     slots: list[np.ndarray | None] = []
     treedef = None
-    for s in range(0, T, size):
-        e = min(s + size, T)
-        leaves, treedef = jax.tree_util.tree_flatten(
-            jax.device_get(program(pad_rows_host(rows(s, e), size))))
+    for k in range(-(-T // size) if T else 0):
+        leaves, treedef = jax.tree_util.tree_flatten(run(k))
         if not slots:
             slots = [None] * len(leaves)
-        slots = [_collect_rows(slot, T, s, np.asarray(leaf)[: e - s])
-                 for slot, leaf in zip(slots, leaves)]
+        slots = [_collect_rows(slot, T, k * size, leaf) for slot, leaf in zip(slots, leaves)]
     assert treedef is not None, "map_rows_host needs T > 0"
     return jax.tree_util.tree_unflatten(treedef, [
         np.broadcast_to(a, (T,) + a.shape[1:]) if a.shape[0] != T else a for a in slots])
 
 
-def _block_rows(T: int, multiple: int, block: int) -> int:
-    """The rows of each call of :func:`map_rows_host` and :func:`map_rows_lazy`."""
-    return block if T > block else -(-T // multiple) * multiple
+def _row_blocks(program: Callable[[PyTree], PyTree], rows: Callable[[int, int], PyTree],
+                T: int, multiple: int, block: int) -> tuple[int, Callable[[int], PyTree]]:
+    """``(size, run)`` of :func:`map_rows_host` and :func:`map_rows_lazy`: the rows of each
+    call, and ``run(k)`` the result's rows of block k (numpy, the padding cut off)."""
+    size = block if T > block else -(-T // multiple) * multiple
+
+    def run(k: int) -> PyTree:
+        s, e = k * size, min((k + 1) * size, T)
+        out = jax.device_get(program(pad_rows_host(rows(s, e), size)))
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[: e - s], out)
+
+    return size, run
 
 
 def map_rows_lazy(program: Callable[[PyTree], PyTree], rows: Callable[[int, int], PyTree],
@@ -177,15 +183,13 @@ def map_rows_lazy(program: Callable[[PyTree], PyTree], rows: Callable[[int, int]
     (numpy, 0 <= s < e <= T), computed in :func:`map_rows_host`'s blocks (the same calls,
     so bit for bit its rows) and holding the last block only: windows that move forward
     through the rows, as a chunked filter's do, compute each block once."""
-    size = _block_rows(T, multiple, block)
+    size, run = _row_blocks(program, rows, T, multiple, block)
     last: dict[int, PyTree] = {}  # {block index: its rows}
 
     def block_of(k: int) -> PyTree:
         if k not in last:
             last.clear()
-            s, e = k * size, min((k + 1) * size, T)
-            out = jax.device_get(program(pad_rows_host(rows(s, e), size)))
-            last[k] = jax.tree_util.tree_map(lambda a: np.asarray(a)[: e - s], out)
+            last[k] = run(k)
         return last[k]
 
     def window(s: int, e: int) -> PyTree:
