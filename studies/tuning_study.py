@@ -14,8 +14,8 @@
    (with ``--model-params c_cont,d_cont`` also multipliers on the contact stiffness and
    damping; the default fits what ``jaxest tune`` fits by default, the noise) by Adam through
    the filter, and R for the objectives named in ``--fit-r`` (default ``auto``, ``jaxest
-   tune``'s own choice, :func:`tuning.cli.default_fit_r`: the likelihoods under the thesis's z_full/z_acc, whose
-   R the thesis set by hand; under the default estimator's IMU model R is the sensors' level
+   tune``'s own choice, :func:`tuning.cli.default_fit_r`: the likelihoods under the
+   thesis's z_full/z_acc, whose R the thesis set by hand; under the default estimator's IMU model R is the sensors' level
    and stays). The truth objective's RMSE cannot tell a joint scaling of Q, R and
    P0 (the estimate does not change), so fitting R only adds freedom to overfit; it keeps the
    presets' R. Per objective:
