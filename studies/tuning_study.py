@@ -10,15 +10,15 @@
 1. Simulates a training set and a separate test set with :mod:`jaxest.sim.simulate`
    (other seeds, and scenarios the training set does not have: a harder push, the board,
    wrong mass, wrong contact); logs are cached as MCAP files under ``OUT/logs``.
-2. Fits, from the thesis's SIM presets (tables F.5/F.6), the estimator's diagonal Q per plane
-   (with ``--model-params c_cont,d_cont`` also multipliers on the contact stiffness and
-   damping; the default fits what ``jaxest tune`` fits by default, the noise) by Adam through
-   the filter, and R for the objectives named in ``--fit-r`` (default ``auto``, ``jaxest
-   tune``'s own choice, :func:`tuning.cli.default_fit_r`: the likelihoods under the
-   thesis's z_full/z_acc, whose R the thesis set by hand; under the default estimator's IMU model R is the sensors' level
-   and stays). The truth objective's RMSE cannot tell a joint scaling of Q, R and
-   P0 (the estimate does not change), so fitting R only adds freedom to overfit; it keeps the
-   presets' R. Per objective:
+2. Fits, from the thesis's SIM presets (tables F.5/F.6), the estimator's diagonal Q per
+   plane (with ``--model-params c_cont,d_cont`` also multipliers on the contact stiffness
+   and damping; the default fits what ``jaxest tune`` fits by default, the noise) by Adam
+   through the filter, and R for the objectives named in ``--fit-r`` (default ``auto``,
+   ``jaxest tune``'s own choice, :func:`tuning.cli.default_fit_r`: the likelihoods under the
+   thesis's z_full/z_acc, whose R the thesis set by hand; under the default estimator's IMU
+   model R is the sensors' level and stays). The truth objective's RMSE cannot tell a joint
+   scaling of Q, R and P0 (the estimate does not change), so fitting R only adds freedom to
+   overfit; it keeps the presets' R. Per objective:
    * ``nll``: the innovation likelihood alone (no truth: what a user does on real logs);
    * ``nll_all``: the estimate-aware likelihood of every component (no truth either);
    * ``truth``: the mean over phi, dphi, z and the horizontal velocity of each plane of the
