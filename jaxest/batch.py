@@ -373,16 +373,39 @@ def _fresh_output(target: Path, fp: dict, settings: Settings, warn: Callable[[st
     return fresh, health
 
 
+def _libc() -> ctypes.CDLL | None:
+    try:
+        return ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
+        return None
+
+
 def _release_freed_memory() -> None:
     """Hand the heap memory freed so far back to the operating system (glibc's
     ``malloc_trim``; nothing elsewhere). Reading a log decodes millions of small JSON
-    messages and preparing it makes temporary copies; freed, that memory stays with the
-    process unless trimmed: on a 10-minute log about 0.1 GB of its peak, for 10-20 ms."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-    except OSError:  # not glibc
-        return
-    libc.malloc_trim(0)
+    messages and preparing it makes temporary copies, and building the filter's program (or
+    loading it from the cache) leaves about 0.05 GB behind; freed, that memory stays with the
+    process unless trimmed: on a 10-minute log about 0.15 GB of its peak, for 10-20 ms each."""
+    libc = _libc()
+    if libc is not None:
+        libc.malloc_trim(0)
+
+
+def return_large_blocks() -> None:
+    """Have glibc give every freed block of 128 KiB or more back to the operating system at
+    once: ``mallopt(M_MMAP_THRESHOLD, 128 KiB)`` fixes the threshold, which glibc otherwise
+    raises to the largest block freed so far, so that later blocks of that size come from the
+    heap and the freed ones of the filter's chunks and the writer's blocks stay with the
+    process. Process-wide and lasting, so the command line calls it (``jaxest filter``: on a
+    10-minute log the peak RSS 0.62-0.64 -> 0.59 GB, the 6 s walk's run level); a library
+    user may. Nothing without glibc."""
+    libc = _libc()
+    if libc is not None:
+        libc.mallopt(-3, 128 * 1024)  # M_MMAP_THRESHOLD
+
+
+TRIM_EVERY = 16
+"""Chunks between two heap trims (:func:`_release_freed_memory`) while a batch filters."""
 
 
 def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str], None]
@@ -430,6 +453,8 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
 
     def report_progress(d: int, n: int) -> None:
         stop.check()  # estimate_steps calls it before the first chunk and after each one
+        if (first and d == 1) or d % TRIM_EVERY == 0:  # what building the program and the
+            _release_freed_memory()  # chunks' copies freed (a trim costs 10-20 ms)
         if progress is None:
             return
         what = f"filtering {len(group)} log(s), preset {source}"

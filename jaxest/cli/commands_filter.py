@@ -82,6 +82,7 @@ def filter_cmd(
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--out")
     stop = batch.Stop()
+    batch.return_large_blocks()  # a lower peak memory (its docstring)
     with _progress() as bar:
         every = bar.add_task("logs", total=len(logs))  # its ETA is the whole batch's
         task = bar.add_task("reading", total=1)

@@ -181,8 +181,9 @@ def map_rows_lazy(program: Callable[[PyTree], PyTree], rows: Callable[[int, int]
                   ) -> Callable[[int, int], PyTree]:
     """:func:`map_rows_host` on demand: a function ``(s, e) -> rows s .. e`` of the result
     (numpy, 0 <= s < e <= T), computed in :func:`map_rows_host`'s blocks (the same calls,
-    so bit for bit its rows) and holding the last block only: windows that move forward
-    through the rows, as a chunked filter's do, compute each block once."""
+    so bit for bit its rows) and holding the last block only, and none once the last row has
+    been given: windows that move forward through the rows, as a chunked filter's do,
+    compute each block once."""
     size, run = _row_blocks(program, rows, T, multiple, block)
     last: dict[int, PyTree] = {}  # {block index: its rows}
 
@@ -198,6 +199,8 @@ def map_rows_lazy(program: Callable[[PyTree], PyTree], rows: Callable[[int, int]
         parts = [jax.tree_util.tree_map(lambda a, k=k: a[max(s - k * size, 0):e - k * size],
                                         block_of(k))
                  for k in range(s // size, (e - 1) // size + 1)]
+        if e == T:  # the end: a chunked filter is done with the rows
+            last.clear()
         if len(parts) == 1:
             return parts[0]
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)

@@ -226,11 +226,6 @@ def _write_mcap(
     for s in streams:
         if s.t_ns.size and ((np.diff(s.t_ns) <= 0).any() or s.t_ns.min() < 0):
             raise ValueError(f"{s.topic}: log_time must be non-negative, strictly increasing")
-    times = np.concatenate([s.t_ns for s in streams])
-    which = np.concatenate(
-        [np.full(s.t_ns.shape[0], j, dtype=np.int64) for j, s in enumerate(streams)]
-    )
-    order = np.lexsort((which, times))
     schemas: list[tuple[str, str, bytes]] = []
     schema_of: dict[tuple[str, bytes], int] = {}
     channels = []
@@ -240,24 +235,39 @@ def _write_mcap(
             schema_of[key] = len(schemas)
             schemas.append((s.schema, "jsonschema", s.schema_data))
         channels.append((schema_of[key], s.topic, "json"))
-    gens = [s.payloads for s in streams]
-
-    def messages() -> Iterator[tuple[np.ndarray, np.ndarray, list[bytes]]]:
-        for b in range(0, order.shape[0], 1 << 16):  # block by block: bounded memory
-            o = order[b:b + (1 << 16)]
-            w = which[o]
-            payloads = np.empty(o.shape[0], object)
-            for j in np.unique(w).tolist():  # each stream's next payloads, where they fall
-                mine = np.flatnonzero(w == j)
-                payloads[mine] = list(itertools.islice(gens[j], mine.shape[0]))
-            yield w, times[o], payloads.tolist()
-
     meta = {name: {str(k): str(v) for k, v in data.items()} for name, data in metadata.items()}
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        mcap_writer.write(f, schemas, channels, messages(), meta, compression=compression,
+        mcap_writer.write(f, schemas, channels, _merged(streams), meta, compression=compression,
                           chunk_size=chunk_size, library="jaxest.io")
         f.flush()
         os.fsync(f.fileno())
+
+
+def _merged(streams: Sequence[_Stream], per_stream: int = 4096
+            ) -> Iterator[tuple[np.ndarray, np.ndarray, list[bytes]]]:
+    """The streams' messages merged in log_time order (ties: stream order), as blocks of
+    ``(stream index, log_time, payload)`` of at most ``per_stream`` messages of each stream
+    (bounded memory: no merged index of the whole file). A block ends at the earliest time
+    by which some stream has given ``per_stream`` messages, and holds every message of every
+    stream up to that time, so the blocks in sequence are the one global merge."""
+    pos = [0] * len(streams)
+    while True:
+        left = [j for j, s in enumerate(streams) if pos[j] < s.t_ns.shape[0]]
+        if not left:
+            return
+        end = min(int(streams[j].t_ns[min(pos[j] + per_stream, streams[j].t_ns.shape[0]) - 1])
+                  for j in left)
+        cut = {j: int(np.searchsorted(streams[j].t_ns, end, "right")) for j in left}
+        times = np.concatenate([streams[j].t_ns[pos[j]:cut[j]] for j in left])
+        which = np.concatenate([np.full(cut[j] - pos[j], j, np.int64) for j in left])
+        order = np.lexsort((which, times))
+        w = which[order]
+        payloads = np.empty(order.shape[0], object)
+        for j in left:  # each stream's next payloads, where they fall
+            mine = np.flatnonzero(w == j)
+            payloads[mine] = list(itertools.islice(streams[j].payloads, mine.shape[0]))
+            pos[j] = cut[j]
+        yield w, times[order], payloads.tolist()
 
 
 def _mask_or_all(value: Any, T: int, what: str) -> np.ndarray:
@@ -428,8 +438,9 @@ def _schema_name_for(topic: str) -> str:
     return "jaxest." + ("".join(p[:1].upper() + p[1:] for p in parts) or "Extra")
 
 
-def _extra_stream(topic: str, spec: Any, t_ns: np.ndarray) -> _Stream:
-    """An extra output topic from ``{field: (T, ...) array}`` or ``(schema_name, {...})``."""
+def _extra_stream(topic: str, spec: Any, t_ns: np.ndarray, rows: np.ndarray) -> _Stream:
+    """An extra output topic from ``{field: (T, ...) array}`` or ``(schema_name, {...})``;
+    ``rows`` is ``np.arange(T)``, shared by the topics."""
     if isinstance(spec, tuple):
         schema, fields = spec
     else:
@@ -465,7 +476,7 @@ def _extra_stream(topic: str, spec: Any, t_ns: np.ndarray) -> _Stream:
             "required": names,
         }
     )
-    return _json_stream(topic, schema, data, t_ns, names, arrays, np.arange(T))
+    return _json_stream(topic, schema, data, t_ns, names, arrays, rows)
 
 
 def write_estimate(
@@ -520,6 +531,7 @@ def write_estimate(
         com_velocity=com_velocity,
     )
     arrays = [_field_array(values[n], T, k, f"/estimate {n}", False) for n, k in ESTIMATE_FIELDS]
+    rows = np.arange(T)
     streams = [
         _json_stream(
             "/estimate",
@@ -528,13 +540,13 @@ def write_estimate(
             t_ns,
             [n for n, _ in ESTIMATE_FIELDS],
             arrays,
-            np.arange(T),
+            rows,
         )
     ]
     for topic, spec in (extra_topics or {}).items():
         if topic == "/estimate" or not isinstance(topic, str) or not topic:
             raise ValueError(f"extra topic name {topic!r} is not allowed")
-        streams.append(_extra_stream(topic, spec, t_ns))
+        streams.append(_extra_stream(topic, spec, t_ns, rows))
     for topic, (schema, schema_data, times, objs) in (message_topics or {}).items():
         times = np.asarray(times, np.int64)
         if times.size:

@@ -233,7 +233,9 @@ def test_row_blocks_give_the_whole_result_and_share_constant_leaves():
 def test_rows_on_demand_are_the_blocks_rows_one_block_at_a_time():
     """``map_rows_lazy`` gives any window of ``map_rows_host``'s result, bit for bit (windows
     inside a block, across blocks, at the end), calling the program once per block when the
-    windows move forward; :class:`StepRows` windows of a batch equal the whole Steps'."""
+    windows move forward and holding nothing once the last row has been given (a window
+    after it computes its block again); :class:`StepRows` windows of a batch equal the whole
+    Steps'."""
     T = 1000
     x = np.random.default_rng(1).normal(size=(T, 3))
     calls = []
@@ -253,7 +255,8 @@ def test_rows_on_demand_are_the_blocks_rows_one_block_at_a_time():
         got = window(s, e)
         for k in whole:
             np.testing.assert_array_equal(got[k], whole[k][s:e])
-    assert calls == [(0, 256), (256, 512), (512, 768), (768, 1000)]  # each block once
+    # each block once, and the last one again after the end released it
+    assert calls == [(0, 256), (256, 512), (512, 768), (768, 1000), (768, 1000)]
     with pytest.raises(ValueError, match="rows 5 .. 5 of 1000"):
         window(5, 5)
 

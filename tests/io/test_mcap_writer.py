@@ -143,3 +143,28 @@ def test_json_objects_without_orjson(monkeypatch):
     got = list(W._json_objects(names, arrays, np.arange(50), _switch))
     assert got[7] == json.dumps({**{n: a[7].tolist() for n, a in zip(names, arrays)},
                                  **_switch(7)}, separators=(",", ":")).encode()
+
+
+@pytest.mark.parametrize("per_stream", [1, 3, 4096])
+def test_merged_blocks_are_the_global_merge(per_stream):
+    """The streams merged block by block (``write._merged``) give the messages of one global
+    sort by (log_time, stream): ties across streams in stream order, every payload with its
+    stream, however the blocks fall; no block holds more than ``per_stream`` of a stream."""
+    rng = np.random.default_rng(3)
+    streams = []
+    for j, n in enumerate((40, 0, 13, 40)):
+        t = np.cumsum(rng.integers(1, 4, n)).astype(np.int64)  # many equal times across
+        streams.append(W._Stream(f"/s{j}", "s", b"{}", t, iter([b"%d:%d" % (j, i)
+                                                                  for i in range(n)])))
+    times = np.concatenate([s.t_ns for s in streams])
+    which = np.concatenate([np.full(s.t_ns.shape[0], j) for j, s in enumerate(streams)])
+    order = np.lexsort((which, times))
+    blocks = list(W._merged(streams, per_stream))
+    assert all(np.bincount(w, minlength=4).max() <= per_stream for w, _t, _p in blocks)
+    w = np.concatenate([b[0] for b in blocks])
+    t = np.concatenate([b[1] for b in blocks])
+    payloads = [p for b in blocks for p in b[2]]
+    np.testing.assert_array_equal(w, which[order])
+    np.testing.assert_array_equal(t, times[order])
+    rank = np.concatenate([np.arange(s.t_ns.shape[0]) for s in streams])[order]
+    assert payloads == [b"%d:%d" % (j, i) for j, i in zip(w.tolist(), rank.tolist())]
