@@ -21,8 +21,12 @@ the others, and an interrupted run resumes where it stopped.
 
   Nothing is ever half-written: outputs go through :func:`jaxest.io.atomic_path`.
 * **Memory.** Logs are read, filtered and written ``batch_size`` at a time (one ``vmap``
-  batch), so thousands of logs need the memory of one batch. A last, smaller batch is padded
-  with copies of its last log so that every batch reuses one compiled program.
+  batch), so thousands of logs need the memory of one batch. Without smoothing, each output
+  is written a time chunk at a time as the filter goes (:func:`jaxest.outputs.open_outputs`),
+  so no log's whole estimate is held, only its health and the fields of its summary line
+  (and its state and COM where the log has truth, for the errors against it). A last,
+  smaller batch is padded with copies of its last log so that every batch reuses one
+  compiled program.
 * **Resume.** Each output records a fingerprint in its ``jaxest.estimate`` metadata: the input's
   size and modification time, and a hash of every setting that changes the result (model,
   measurement, preset, theta, IMU mode, extensions, smoothing, the parameter file's contents,
@@ -33,11 +37,12 @@ the others, and an interrupted run resumes where it stopped.
   affects, and ``overwrite=True`` redoes everything.
 * **Stopping.** A :class:`Stop` passed to :func:`run_batch` asks it, from another thread, to
   stop: it raises :class:`KeyboardInterrupt` at the next safe point (before a log is read,
-  before and after every time chunk, before an output or the report is written), so the
-  outputs written so far are complete and a rerun resumes. A thread that cannot reach a safe
-  point soon (inside one long XLA compilation or computation) can be abandoned by ending the
-  process, after :meth:`Stop.remove_temporaries` has removed the temporary file of an output
-  being written (the command line's Ctrl-C, :mod:`jaxest.cli`).
+  before and after every time chunk, before an output is completed or the report is
+  written), so the outputs written so far are complete and a rerun resumes. A thread that
+  cannot reach a safe point soon (inside one long XLA compilation or computation) can be
+  abandoned by ending the process, after :meth:`Stop.remove_temporaries` has removed the
+  temporary files of the outputs being written (the command line's Ctrl-C,
+  :mod:`jaxest.cli`).
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ import jaxest
 from jaxest import io, pipeline
 from jaxest.biped import estimator as E
 from jaxest.core import health as H
+from jaxest.core import data as core_data
 from jaxest.core.data import StepRows
 
 FORMAT = "jaxest.estimate/1"
@@ -443,7 +449,9 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
     a shorter batch with copies of its last log (their results are dropped), so that every
     batch of a long run reuses one compiled program; ``first``: the run's first batch,
     whose first chunk builds that program; ``stop``: checked before and after every chunk
-    and before every write."""
+    and before every write. Without smoothing the outputs are written as the filter goes,
+    a chunk at a time (:func:`_stream_group`); a batch that fails is filtered again a log at
+    a time, to find the log that fails."""
     stop = stop or Stop()
     noise = pipeline.noise_for(source, settings.config, settings.tuned)
     steps = [g[3] for g in group]
@@ -452,7 +460,7 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
     steps_b, params_b = steps + steps[-1:] * pad, params + params[-1:] * pad
 
     def report_progress(d: int, n: int) -> None:
-        stop.check()  # estimate_steps calls it before the first chunk and after each one
+        stop.check()  # the filter calls it before the first chunk and after each one
         if (first and d == 1) or d % TRIM_EVERY == 0:  # what building the program and the
             _release_freed_memory()  # chunks' copies freed (a trim costs 10-20 ms)
         if progress is None:
@@ -464,10 +472,16 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
         progress(what, d, n)
 
     try:
-        ests = pipeline.estimate_steps(
-            steps_b, params_b, noise, settings.config, chunk=settings.chunk,
-            smooth=settings.smooth, progress=report_progress,
-            health_config=settings.health)[: len(group)]
+        if settings.smooth:
+            ests = pipeline.estimate_steps(
+                steps_b, params_b, noise, settings.config, chunk=settings.chunk, smooth=True,
+                progress=report_progress, health_config=settings.health)[: len(group)]
+            _release_freed_memory()  # the filter's chunks, before writing
+            for g, est in zip(group, ests):
+                _write_and_finish(g, est, settings, finish, stop)
+            return
+        _stream_group(group, steps_b, params_b, noise, settings, report_progress, finish,
+                      stop)
     except Exception as exc:  # noqa: BLE001
         if len(group) == 1:
             log, target = group[0][0], group[0][1]
@@ -478,48 +492,163 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
         for g in group:  # find the log that fails: one at a time
             _filter_group([g], source, settings, pad_to=pad_to, progress=progress, finish=finish,
                           stop=stop)
-        return
-    _release_freed_memory()  # the filter's chunks (and a first compilation), before writing
-    for (log, target, lg, st, _pr, fp), est in zip(group, ests):
-        meta = {**fp, "steps": str(len(est.mean)), "format": FORMAT}
-        notches = pipeline.imu_notches(lg, settings.config)
-        if notches is not None:
-            meta["imu_notch"] = notches
-        try:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            with stop.writing(target):
-                pipeline.write_outputs(target, lg, est, metadata=meta, config=settings.config)
-            if settings.export:
-                from jaxest import tables
 
-                with stop.writing(table_path(target, settings.export)):
-                    _export(target, settings.export,
-                            lambda: tables.estimate_frame(lg.t_ns, est, settings.config))
-        except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
+
+def _metadata(g: tuple, T: int, settings: Settings) -> dict:
+    """The ``jaxest.estimate`` entries of a log's output: its fingerprint, steps, format
+    and IMU notches."""
+    meta = {**g[5], "steps": str(T), "format": FORMAT}
+    notches = pipeline.imu_notches(g[2], settings.config)
+    if notches is not None:
+        meta["imu_notch"] = notches
+    return meta
+
+
+def _write_and_finish(g: tuple, est: pipeline.LogEstimate, settings: Settings, finish,
+                      stop: Stop) -> None:
+    """Write one log's whole estimate (and its table) and report its outcome."""
+    log, target, lg = g[0], g[1], g[2]
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with stop.writing(target):
+            pipeline.write_outputs(target, lg, est, metadata=_metadata(g, len(est.mean), settings),
+                                   config=settings.config)
+        _write_table(target, settings, stop, lambda: tables_frame(lg, est, settings))
+    except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
+        finish(Outcome(str(log), str(target), "failed",
+                       f"{target}: cannot write the output ({type(exc).__name__}: {exc})",
+                       "", 0), log)
+        return
+    _finish_written(g, est, len(est.mean), settings, finish)
+
+
+def tables_frame(lg: io.Log, est: pipeline.LogEstimate, settings: Settings):
+    from jaxest import tables
+
+    return tables.estimate_frame(lg.t_ns, est, settings.config)
+
+
+def _write_table(target: Path, settings: Settings, stop: Stop, frame_of) -> None:
+    if settings.export:
+        with stop.writing(table_path(target, settings.export)):
+            _export(target, settings.export, frame_of)
+
+
+_SUMMED = ("log_likelihood", "iterations", "converged", "reset")
+"""The per-step fields a streamed log keeps whole for its outcome line (a few MB)."""
+_KEPT = ("mean", "com_position", "com_velocity")
+"""... and those it keeps only where the log has truth to compare them with."""
+
+
+def _stream_group(group: list, steps_b: list, params_b: list, noise, settings: Settings,
+                  report_progress, finish, stop: Stop) -> None:
+    """Filter a batch and write every log's output as its chunks come
+    (:func:`jaxest.pipeline.estimate_chunks`, :func:`jaxest.outputs.open_outputs`): no
+    whole estimate in memory, only its health and the fields of the outcome line (and the
+    state and COM, where the log has truth). A log whose output cannot be written fails
+    alone; the others go on. An exception of the filter (or a stop) removes every output
+    being written and is raised."""
+    lengths = [core_data.steps_length(g[3]) for g in group]
+    outs: list[Any] = []
+    files: list[contextlib.ExitStack | None] = []
+    kept: list[dict[str, list]] = []
+    with contextlib.ExitStack() as every:  # an exception: every file left is removed
+        for g in group:
+            one = contextlib.ExitStack()
+            every.push(one.__exit__)
+            g[1].parent.mkdir(parents=True, exist_ok=True)
+            one.enter_context(stop.writing(g[1]))
+            outs.append(one.enter_context(pipeline.open_outputs(g[1], g[2], settings.config)))
+            files.append(one)
+            keep = _SUMMED + ("health", "nis_ratio") + (_KEPT if g[2].truth is not None else ())
+            kept.append({k: [] for k in keep})
+
+        def fail(b: int, exc: BaseException) -> None:
+            one = files[b]
+            files[b] = None
+            assert one is not None
+            one.__exit__(type(exc), exc, exc.__traceback__)  # the file is removed
+            log, target = group[b][0], group[b][1]
             finish(Outcome(str(log), str(target), "failed",
                            f"{target}: cannot write the output ({type(exc).__name__}: {exc})",
                            "", 0), log)
-            continue
-        text = pipeline.health_text(est, lg)
-        assert est.health_summary is not None  # estimate_steps sets it
-        diverged = int(est.health_summary.flags) != 0
-        more = [f"  preset {source}, Newton max {int(est.iterations.max())} it, converged "
-                f"{100 * float(np.mean(est.converged)):.1f} %, resets {int(est.reset.sum())}, "
-                f"loglik {float(np.nansum(est.log_likelihood)):.1f}"]
-        if notches is not None:
-            more.append(f"  IMU notches: {notches}")
+
+        for ch in pipeline.estimate_chunks(steps_b, params_b, noise, settings.config,
+                                           chunk=settings.chunk, progress=report_progress,
+                                           health_config=settings.health):
+            for b, T in enumerate(lengths):
+                n = min(T - ch.start, ch.health.shape[1])
+                if files[b] is None or n <= 0:
+                    continue
+                rows = ch.log(b, n)
+                for k, parts in kept[b].items():
+                    parts.append(getattr(rows, k))
+                try:
+                    outs[b].add(ch.start, rows)
+                except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
+                    fail(b, exc)
+        for b, g in enumerate(group):
+            if files[b] is None:
+                continue
+            whole = {k: np.concatenate(v) for k, v in kept[b].items()}
+            summary = H.summarize(H.StepHealth(whole["health"], whole["nis_ratio"]))
+            est = pipeline.LogEstimate._make(
+                [whole.get(f) for f in pipeline.LogEstimate._fields[:-1]] + [summary])
+            stop.check()  # a safe point: before an output is completed
+            try:
+                outs[b].finish(summary, int(np.sum(est.reset)),
+                               _metadata(g, lengths[b], settings))
+                complete = files[b]
+                files[b] = None
+                assert complete is not None
+                complete.close()  # the file in place now
+                _write_table(g[1], settings, stop, lambda g=g: _table_of(g[1]))
+            except Exception as exc:  # noqa: BLE001
+                if files[b] is not None:
+                    fail(b, exc)
+                else:
+                    finish(Outcome(str(g[0]), str(g[1]), "failed",
+                                   f"{g[1]}: cannot write the output ({type(exc).__name__}: "
+                                   f"{exc})", "", 0), g[0])
+                continue
+            _finish_written(g, est, lengths[b], settings, finish)
+
+
+def _table_of(target: Path):
+    """The table of a written output, read back from it (equal to the estimate's)."""
+    from jaxest import tables
+
+    return tables.load_estimate(target)
+
+
+def _finish_written(g: tuple, est: pipeline.LogEstimate, T: int, settings: Settings,
+                    finish) -> None:
+    """The outcome of a log whose output is written: its line and the lines under it."""
+    log, target, lg, st = g[0], g[1], g[2], g[3]
+    text = pipeline.health_text(est, lg)
+    assert est.health_summary is not None  # the filter sets it
+    diverged = int(est.health_summary.flags) != 0
+    more = [f"  preset {pipeline.source_preset(lg, settings.preset)}, Newton max "
+            f"{int(est.iterations.max())} it, converged "
+            f"{100 * float(np.mean(est.converged)):.1f} %, resets {int(est.reset.sum())}, "
+            f"loglik {float(np.nansum(est.log_likelihood)):.1f}"]
+    notches = pipeline.imu_notches(lg, settings.config)
+    if notches is not None:
+        more.append(f"  IMU notches: {notches}")
+    errs = None
+    if est.mean is not None:
         try:
             errs = pipeline.truth_errors(est, st, lg)
         except Exception:  # noqa: BLE001  (an evaluation extra; never fails the log)
             errs = None
-        if errs is not None:
-            more.append(f"  RMSE vs truth, filter   : {pipeline.format_errors(errs.filter)}")
-            more.append(f"  RMSE vs truth, reference: {pipeline.format_errors(errs.reference)}"
-                        " (raw IMU angles and rates; zero heights and velocities)")
-        finish(Outcome(str(log), str(target), "diverged" if diverged else "done", text,
-                       "diverged" if diverged else "ok", len(est.mean),
-                       int(lg.skipped.get("/imu", 0)), int(lg.implausible.get("/imu", 0))), log,
-               more)
+    if errs is not None:
+        more.append(f"  RMSE vs truth, filter   : {pipeline.format_errors(errs.filter)}")
+        more.append(f"  RMSE vs truth, reference: {pipeline.format_errors(errs.reference)}"
+                    " (raw IMU angles and rates; zero heights and velocities)")
+    finish(Outcome(str(log), str(target), "diverged" if diverged else "done", text,
+                   "diverged" if diverged else "ok", T,
+                   int(lg.skipped.get("/imu", 0)), int(lg.implausible.get("/imu", 0))), log,
+           more)
 
 
 def _line(o: Outcome) -> str:

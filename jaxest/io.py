@@ -8,8 +8,9 @@ path ``from jaxest import io`` (``io.read_log``, ``io.Log``, ...) and re-exports
   message, SI units), :func:`~jaxest.logs.read.read_log`,
   :func:`~jaxest.logs.read.read_topics`;
 * from :mod:`jaxest.logs.write`: :func:`~jaxest.logs.write.write_log`,
-  :func:`~jaxest.logs.write.write_estimate`; from :mod:`jaxest.logs.atomic`:
-  :func:`~jaxest.logs.atomic.atomic_path`, :func:`~jaxest.logs.atomic.write_json`;
+  :func:`~jaxest.logs.write.write_estimate`, :func:`~jaxest.logs.write.open_estimate`; from
+  :mod:`jaxest.logs.atomic`: :func:`~jaxest.logs.atomic.atomic_path`,
+  :func:`~jaxest.logs.atomic.write_json`;
 * from :mod:`jaxest.logs.errors`: :class:`~jaxest.logs.errors.LogFormatError`;
 * from :mod:`jaxest.logs.align`: the plausibility limits ``SENSOR_LIMITS``, ``PLAN_LIMITS``
   and the thresholds ``DROPOUT_S`` [s], ``PLAN_GAP_FACTOR``;
@@ -23,7 +24,7 @@ from jaxest.logs.align import DROPOUT_S, PLAN_GAP_FACTOR, PLAN_LIMITS, SENSOR_LI
 from jaxest.logs.atomic import atomic_path, write_json
 from jaxest.logs.errors import LogFormatError
 from jaxest.logs.read import Log, Truth, read_log, read_topics
-from jaxest.logs.write import write_estimate, write_log
+from jaxest.logs.write import EstimateFile, open_estimate, write_estimate, write_log
 from jaxest.schema import (
     CONTACT_ROBOT_KEYS,
     ESTIMATE_FIELDS,
@@ -39,6 +40,7 @@ from jaxest.schema import (
 __all__ = [
     "CONTACT_ROBOT_KEYS",
     "DROPOUT_S",
+    "EstimateFile",
     "ESTIMATE_FIELDS",
     "Fields",
     "IMU_FIELDS",
@@ -54,6 +56,7 @@ __all__ = [
     "Truth",
     "WRENCH_FIELDS",
     "atomic_path",
+    "open_estimate",
     "read_log",
     "read_topics",
     "write_estimate",

@@ -1,6 +1,8 @@
 """What an estimate file holds: the topics of a filtered log (``/estimate`` per
 LOG_FORMAT.md, ``/filter_health``, ``/smoothed``, ``/external_force``, ``/terrain``, the
-Foxglove frames) and its health metadata, and the one function that writes them.
+Foxglove frames) and its health metadata, and the functions that write them: the whole
+estimate at once (:func:`write_outputs`), or a block of steps at a time as the filter goes
+(:func:`open_outputs`, which ``jaxest filter`` uses), the same file either way.
 
 :func:`output_topics` is also what :func:`jaxest.tables.estimate_frame` reads, so a
 DataFrame made in memory equals the one :func:`jaxest.tables.load_estimate` reads back.
@@ -9,8 +11,10 @@ DataFrame made in memory equals the one :func:`jaxest.tables.load_estimate` read
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -76,6 +80,50 @@ def output_topics(t_ns: np.ndarray, est: LogEstimate,
     return out
 
 
+class OutputFile(NamedTuple):
+    """An output file being written a block of steps at a time (:func:`open_outputs`)."""
+
+    file: io.EstimateFile
+    log: io.Log
+    config: E.EstimatorConfig | None
+    foxglove_hz: float
+
+    def add(self, start: int, est: LogEstimate) -> None:
+        """The log's steps ``start`` .. ``start + len(est.mean)``: ``est`` holds those steps'
+        rows of every field :func:`output_topics` reads (its health fields included, its
+        ``health_summary`` not needed), after the steps added before."""
+        t_ns = np.asarray(self.log.t_ns, np.int64)[start:start + est.mean.shape[0]]
+        topics = output_topics(t_ns, est, self.config)
+        e = topics.pop("/estimate")
+        extra = {k: {f: v for f, v in d.items() if f != "t_ns"} for k, d in topics.items()}
+        self.file.add(
+            t_ns, e["x_V"], e["x_S"], e["P_V_diag"], e["P_S_diag"], e["com_position"],
+            e["com_velocity"], extra_topics=extra,
+            message_topics=foxglove.topics(self.log, e["x_V"], e["x_S"], e["com_position"],
+                                           self.foxglove_hz, start=start))
+
+    def finish(self, summary: H.HealthSummary | None, resets: int,
+               metadata: dict | None = None) -> None:
+        """The metadata written when the file closes: ``jaxest.estimate`` (the source log,
+        plus ``metadata``'s string entries) and ``jaxest.health`` of the whole log's
+        ``summary`` and number of ``resets`` (:func:`health_metadata`)."""
+        self.file.set_metadata({
+            "jaxest.estimate": {"source_log": str(self.log.path), **(metadata or {})},
+            **_health_record(summary, resets, self.log)})
+
+
+@contextlib.contextmanager
+def open_outputs(path: str | Path, log: io.Log, config: E.EstimatorConfig | None = None,
+                 foxglove_hz: float = foxglove.RATE_HZ) -> Iterator[OutputFile]:
+    """:func:`write_outputs` a block of steps at a time, as a filter goes (``jaxest filter``:
+    no whole estimate in memory): ``with open_outputs(p, log) as out: out.add(0, rows); ...;
+    out.finish(summary, resets)``. The file is byte for byte the one :func:`write_outputs`
+    writes of the whole estimate; it appears, complete, when the block ends without an
+    exception, and never otherwise."""
+    with io.open_estimate(path) as f:
+        yield OutputFile(f, log, config, foxglove_hz)
+
+
 def write_outputs(
     path: str | Path, log: io.Log, est: LogEstimate, metadata: dict | None = None,
     config: E.EstimatorConfig | None = None, foxglove_hz: float = foxglove.RATE_HZ,
@@ -85,16 +133,9 @@ def write_outputs(
     (the source log, plus ``metadata``'s string entries) and ``jaxest.health``
     (:func:`health_metadata`). A non-finite estimate is written as null and always comes with
     ``jaxest.health`` status "diverged"."""
-    topics = output_topics(log.t_ns, est, config)
-    e = topics.pop("/estimate")
-    extra = {k: {f: v for f, v in d.items() if f != "t_ns"} for k, d in topics.items()}
-    io.write_estimate(
-        str(path), log.t_ns, e["x_V"], e["x_S"], e["P_V_diag"], e["P_S_diag"],
-        e["com_position"], e["com_velocity"], extra_topics=extra,
-        metadata={"jaxest.estimate": {"source_log": str(log.path), **(metadata or {})},
-                  **health_metadata(est, log)},
-        message_topics=foxglove.topics(log, e["x_V"], e["x_S"], e["com_position"], foxglove_hz),
-    )
+    with open_outputs(path, log, config, foxglove_hz) as out:
+        out.add(0, est)
+        out.finish(est.health_summary, int(np.sum(est.reset)), metadata)
 
 
 def health_metadata(est: LogEstimate, log: io.Log) -> dict:
@@ -102,16 +143,20 @@ def health_metadata(est: LogEstimate, log: io.Log) -> dict:
     "diverged"), ``flags`` (the OR of every step's flags, decimal), ``final_flags``,
     ``resets``, ``description`` (:func:`health_text`), and per flag its first step and number
     of steps (``first_nonfinite``, ``steps_nonfinite``, ... ``_not_spd``, ``_nis_high``)."""
-    s = est.health_summary
+    return _health_record(est.health_summary, int(np.sum(est.reset)), log)
+
+
+def _health_record(s: H.HealthSummary | None, resets: int, log: io.Log) -> dict:
     if s is None:
         return {}
+    t = np.asarray(log.t) - float(log.t[0])
     rec = {
         "status": "ok" if int(s.flags) == 0 else "diverged",
         "flags": str(int(s.flags)),
         "final_flags": str(int(s.final_flags)),
-        "resets": str(int(np.sum(est.reset))),
+        "resets": str(resets),
         "max_nis_window_ratio": repr(float(s.max_nis_ratio)),
-        "description": health_text(est, log),
+        "description": H.describe(s, t, resets),
     }
     for j, name in enumerate(("nonfinite", "not_spd", "nis_high")):
         rec[f"first_{name}"] = str(int(s.first[j]))

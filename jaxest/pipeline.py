@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence, cast
+from typing import Any, Iterator, NamedTuple, Sequence, cast
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +22,7 @@ from jaxest import cache, io, schema
 from jaxest.outputs import (  # noqa: F401  (their home is jaxest.outputs)
     health_metadata,
     health_text,
+    open_outputs,
     output_topics,
     write_outputs,
 )
@@ -322,6 +323,70 @@ def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int 
     _chunk_program(config, args).lower(*args).compile()
 
 
+class Chunk(NamedTuple):
+    """One time chunk of a batch's filter (:func:`estimate_chunks`), numpy, leading axes
+    (B, n) for the chunk's n steps from ``start`` (padded past a log's end).
+
+    lean: the per-step outputs of :class:`LogEstimate` from ``mean`` to ``reset``, in its
+    field order (mean, P_diag, com_position, com_velocity, log_likelihood, nis, dof,
+    iterations, converged, reset); health (B, n) int32 flags and nis_ratio (B, n): the
+    health of :mod:`jaxest.core.health`, as of the whole log.
+    """
+
+    start: int
+    lean: tuple
+    health: np.ndarray
+    nis_ratio: np.ndarray
+
+    def log(self, b: int, n: int) -> "LogEstimate":
+        """Log ``b``'s first ``n`` steps of the chunk (no smoothing, no health summary)."""
+        return LogEstimate._make([*(a[b, :n] for a in self.lean), None, None,
+                                  self.health[b, :n], self.nis_ratio[b, :n], None])
+
+
+def estimate_chunks(
+    steps_list: Sequence[Steps | core_data.StepRows],
+    params_list: Sequence[E.EstimatorParams],
+    noise: Noise,
+    config: E.EstimatorConfig,
+    *,
+    chunk: int = CHUNK,
+    progress=None,
+    health_config: H.HealthConfig = H.HealthConfig(),
+) -> Iterator[Chunk]:
+    """Filter a batch of prepared logs a time chunk at a time, yielding each chunk's outputs
+    (:class:`Chunk`) as it is done: what :func:`estimate_steps` collects, for a caller that
+    writes as the filter goes (``jaxest filter``) and so never holds the whole estimate.
+
+    ``progress(done_chunks, total_chunks)`` is called before the first chunk (with 0) and
+    after each chunk. With ``config.reset`` a diverged filter restarts from the prior.
+    Memory: the padded batch is made one chunk at a time (from ``steps_list``; a
+    :class:`~jaxest.core.data.StepRows` log, :func:`step_rows_from_log`, makes only that
+    chunk's steps), the filter holds one chunk of full covariances per log (chunk x n^2
+    floats). The next chunk's steps are made on the host while the current chunk runs, and
+    the next chunk is queued before the current one's outputs are yielded, so that it runs
+    while the caller handles them (writes them).
+    """
+    lengths = [core_data.steps_length(s) for s in steps_list]
+    n_chunks = max(1, -(-max(lengths) // chunk))
+    first, params, belief = _stack_batch(steps_list, params_list, chunk)
+    if progress is not None:  # before the first chunk, which compiles on first use
+        progress(0, n_chunks)
+    run = _chunk_program(config, (params, noise, belief, first))
+    carry = H.nis_carry((len(steps_list),), health_config)
+    running = run(params, noise, belief, first)  # one chunk of the padded batch at a time
+    for c in range(n_chunks):
+        *out, last_mean, last_cov = running
+        if c + 1 < n_chunks:  # the next chunk: its steps made on the host while this one
+            seg = core_data.window_steps_host(steps_list, (c + 1) * chunk, chunk)  # runs,
+            running = run(params, noise, Gaussian(last_mean, last_cov), seg)  # then queued
+        *lean, cov_flags = jax.device_get(tuple(out))  # so it runs while the caller works
+        carry, nis_flags, ratio = H.nis_window_chunk(carry, lean[5], lean[6], health_config)
+        yield Chunk(c * chunk, tuple(lean), cov_flags | nis_flags, ratio)
+        if progress is not None:
+            progress(c + 1, n_chunks)
+
+
 def estimate_steps(
     steps_list: Sequence[Steps | core_data.StepRows],
     params_list: Sequence[E.EstimatorParams],
@@ -339,69 +404,37 @@ def estimate_steps(
     after each chunk if given. Every log
     gets per-step health flags and a summary (:mod:`jaxest.core.health`, thresholds
     ``health_config``); with ``config.reset`` a diverged filter restarts from the prior.
-    Memory: the padded batch is built one chunk at a time (from ``steps_list``; a
-    :class:`~jaxest.core.data.StepRows` log, :func:`step_rows_from_log`, makes only that
-    chunk's steps), the filter holds one chunk of full covariances per log (chunk x n^2
-    floats); smoothing keeps every chunk's full result on the host until the backward pass.
+    Memory: as :func:`estimate_chunks`, whose chunks this collects, plus the whole
+    estimate; smoothing keeps every chunk's full result on the host until the backward pass.
     """
-    model = _model(config)
+    if smooth:
+        return _estimate_smoothed(steps_list, params_list, noise, config, chunk=chunk,
+                                  progress=progress, health_config=health_config)
     B = len(steps_list)
     lengths = [core_data.steps_length(s) for s in steps_list]
-    n_chunks = max(1, -(-max(lengths) // chunk))
-    first, params, belief = _stack_batch(steps_list, params_list, chunk)
-    cols: list[np.ndarray] = []  # the lean outputs (B, n_chunks * chunk, ...), filled per chunk
-    fulls = []
-    if progress is not None:  # before the first chunk, which compiles on first use
-        progress(0, n_chunks * (2 if smooth else 1))
-    run = None if smooth else _chunk_program(config, (params, noise, belief, first))
-    seg = first  # one chunk of the padded batch at a time: no padded copy of the whole logs
-    for c in range(n_chunks):
-        if smooth:
-            res = _batch_filter(model, *cache.committed((params, noise, belief, seg)))
-            belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
-            running = (_batch_lean(res, seg, params.gamma), res)
-        else:
-            assert run is not None  # built above when not smoothing
-            *lean, last_mean, last_cov = run(params, noise, belief, seg)
-            belief = Gaussian(last_mean, last_cov)
-            running = (tuple(lean), None)
-        if c + 1 < n_chunks:  # the next chunk's steps, made on the host while this one runs
-            seg = core_data.window_steps_host(steps_list, (c + 1) * chunk, chunk)
-        lean = jax.device_get(running[0])
-        if smooth:
-            fulls.append(jax.device_get(running[1]))
+    total = max(1, -(-max(lengths) // chunk)) * chunk
+    cols: list[np.ndarray] = []  # lean, health, nis_ratio (B, total, ...), filled per chunk
+    for ch in estimate_chunks(steps_list, params_list, noise, config, chunk=chunk,
+                              progress=progress, health_config=health_config):
+        parts = (*ch.lean, ch.health, ch.nis_ratio)
         if not cols:
-            cols = [np.empty((B, n_chunks * chunk) + a.shape[2:], a.dtype) for a in lean]
-        for col, a in zip(cols, lean):
-            col[:, c * chunk:(c + 1) * chunk] = a
-        if progress is not None:
-            progress(c + 1, n_chunks * (2 if smooth else 1))
+            cols = [np.empty((B, total) + a.shape[2:], a.dtype) for a in parts]
+        for col, a in zip(cols, parts):
+            col[:, ch.start:ch.start + a.shape[1]] = a
+    *lean, flags, ratio = cols
+    valid = np.arange(total)[None, :] < np.asarray(lengths)[:, None]
+    summary = H.summarize(H.StepHealth(flags, ratio), valid)
+    return _results(lean, flags, ratio, summary, lengths)
 
-    sm_mean = sm_diag = None
-    if smooth:
-        parts: list[Any] = [None] * n_chunks  # (mean, P_diag) per chunk, filled below
-        nxt = None
-        for c in reversed(range(n_chunks)):
-            res = fulls[c]
-            sm = _batch_smooth_last(res) if nxt is None else _batch_smooth(res, nxt)
-            nxt = _batch_boundary(res, sm)
-            parts[c] = (np.asarray(sm.mean), np.asarray(jnp.diagonal(sm.cov, axis1=-2, axis2=-1)))
-            fulls[c] = None
-            if progress is not None:
-                progress(n_chunks + (n_chunks - c), 2 * n_chunks)
-        sm_mean = np.concatenate([p[0] for p in parts], axis=1)
-        sm_diag = np.concatenate([p[1] for p in parts], axis=1)
 
-    cov_flags = cols.pop()
-    valid = np.arange(cov_flags.shape[1])[None, :] < np.asarray(lengths)[:, None]
-    flags, ratio, summary = _batch_health(cov_flags, cols[5], cols[6], valid, health_config)
-
+def _results(lean, flags, ratio, summary, lengths, sm_mean=None, sm_diag=None
+             ) -> list[LogEstimate]:
+    """One :class:`LogEstimate` per log from the batch's (B, T_padded, ...) columns."""
     results = []
-    for b in range(B):
-        T = lengths[b]
+    for b, T in enumerate(lengths):
         # mypy: *args of unknown length might also fill the fields given by keyword below
         results.append(LogEstimate(  # type: ignore[misc]
-            *(col[b, :T] for col in cols),  # type: ignore[arg-type]
+            *(col[b, :T] for col in lean),
             smoothed_mean=None if sm_mean is None else sm_mean[b, :T],
             smoothed_P_diag=None if sm_diag is None else sm_diag[b, :T],
             health=flags[b, :T],
@@ -409,6 +442,54 @@ def estimate_steps(
             health_summary=H.HealthSummary(*(np.asarray(v[b]) for v in summary)),
         ))
     return results
+
+
+def _estimate_smoothed(steps_list, params_list, noise, config, *, chunk, progress,
+                       health_config) -> list[LogEstimate]:
+    """:func:`estimate_steps` with the RTS smoother: every chunk's full result kept on the
+    host, then the backward pass chunk by chunk."""
+    model = _model(config)
+    B = len(steps_list)
+    lengths = [core_data.steps_length(s) for s in steps_list]
+    n_chunks = max(1, -(-max(lengths) // chunk))
+    first, params, belief = _stack_batch(steps_list, params_list, chunk)
+    cols: list[np.ndarray] = []  # the lean outputs (B, n_chunks * chunk, ...), filled per chunk
+    fulls = []
+    if progress is not None:
+        progress(0, 2 * n_chunks)
+    seg = first
+    for c in range(n_chunks):
+        res = _batch_filter(model, *cache.committed((params, noise, belief, seg)))
+        belief = Gaussian(res.filtered.mean[:, -1], res.filtered.cov[:, -1])
+        running = _batch_lean(res, seg, params.gamma)
+        if c + 1 < n_chunks:  # the next chunk's steps, made on the host while this one runs
+            seg = core_data.window_steps_host(steps_list, (c + 1) * chunk, chunk)
+        lean = jax.device_get(running)
+        fulls.append(jax.device_get(res))
+        if not cols:
+            cols = [np.empty((B, n_chunks * chunk) + a.shape[2:], a.dtype) for a in lean]
+        for col, a in zip(cols, lean):
+            col[:, c * chunk:(c + 1) * chunk] = a
+        if progress is not None:
+            progress(c + 1, 2 * n_chunks)
+
+    parts: list[Any] = [None] * n_chunks  # (mean, P_diag) per chunk, filled below
+    nxt = None
+    for c in reversed(range(n_chunks)):
+        res = fulls[c]
+        sm = _batch_smooth_last(res) if nxt is None else _batch_smooth(res, nxt)
+        nxt = _batch_boundary(res, sm)
+        parts[c] = (np.asarray(sm.mean), np.asarray(jnp.diagonal(sm.cov, axis1=-2, axis2=-1)))
+        fulls[c] = None
+        if progress is not None:
+            progress(n_chunks + (n_chunks - c), 2 * n_chunks)
+    sm_mean = np.concatenate([p[0] for p in parts], axis=1)
+    sm_diag = np.concatenate([p[1] for p in parts], axis=1)
+
+    cov_flags = cols.pop()
+    valid = np.arange(cov_flags.shape[1])[None, :] < np.asarray(lengths)[:, None]
+    flags, ratio, summary = _batch_health(cov_flags, cols[5], cols[6], valid, health_config)
+    return _results(cols, flags, ratio, summary, lengths, sm_mean, sm_diag)
 
 
 class Errors(NamedTuple):

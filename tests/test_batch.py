@@ -19,7 +19,7 @@ import pytest
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from jaxest import batch, io, pipeline
+from jaxest import batch, io, pipeline, tables
 from jaxest.biped import estimator as E
 from jaxest.cli import app
 from jaxest.core import health as H
@@ -150,49 +150,96 @@ def test_resume_skips_finished_logs_and_redoes_changed_ones(logs, tmp_path, monk
     assert "2 done" in r.output, r.output
 
 
+class _Output:
+    """An output file being written (``pipeline.open_outputs``) whose ``add`` can fail."""
+
+    def __init__(self, out, fail):
+        self.out, self.fail, self.blocks = out, fail, 0
+
+    def add(self, start, rows):
+        self.blocks += 1
+        self.fail(self.blocks)
+        self.out.add(start, rows)
+
+    def finish(self, *a, **kw):
+        self.out.finish(*a, **kw)
+
+
+def _failing_outputs(monkeypatch, name: str, exc: BaseException, after_blocks: int) -> None:
+    """``pipeline.open_outputs`` whose file ``name`` raises ``exc`` when its block
+    ``after_blocks + 1`` is added (the blocks before it are written)."""
+    real_open = pipeline.open_outputs
+
+    @contextlib.contextmanager
+    def opened(path, log, *a, **kw):
+        with real_open(path, log, *a, **kw) as out:
+            def fail(k):
+                if Path(path).name == name and k > after_blocks:
+                    assert any(p.name.startswith(f".{name}.") for p in Path(path).parent.iterdir())
+                    raise exc
+            yield _Output(out, fail)
+
+    monkeypatch.setattr(pipeline, "open_outputs", opened)
+
+
 def test_an_interrupted_batch_leaves_complete_outputs_and_resumes(logs, tmp_path, monkeypatch):
+    """An interrupt while the second batch (the wild log) is filtered and written, after
+    its first chunk is in its file: the first batch's outputs are complete, the wild
+    log's file is gone (no temporary left), and a rerun resumes with it alone."""
     out = tmp_path / "out"
     three = [str(logs[k]) for k in ("walk", "curve", "wild")]
-    real_write = pipeline.write_outputs
-    written = []
-
-    def write_then_interrupt(path, log, est, metadata=None, **kw):
-        if written:  # the second output: interrupted in the middle of writing it
-            with io.atomic_path(path) as tmp:
-                Path(tmp).write_bytes(b"half a file")
-                raise KeyboardInterrupt
-        written.append(path)
-        real_write(path, log, est, metadata, **kw)
-
-    monkeypatch.setattr(pipeline, "write_outputs", write_then_interrupt)
+    _failing_outputs(monkeypatch, "wild.mcap", KeyboardInterrupt(), after_blocks=1)
     r = runner.invoke(app, ["filter", *three, "-o", str(out), *FAST])
     assert r.exit_code == 130, r.output
     assert "interrupted" in r.stderr and "rerun the same command to resume" in r.stderr
     assert "rerun the same command" not in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["walk.mcap"]  # no partial file at all
-    monkeypatch.setattr(pipeline, "write_outputs", real_write)
+    assert sorted(p.name for p in out.iterdir()) == ["curve.mcap", "walk.mcap"]  # no partial
+    monkeypatch.undo()
     r = runner.invoke(app, ["filter", *three, "-o", str(out), *FAST])
     assert "walk.mcap: up to date, skipped (ok)" in r.output, r.output
-    assert "1 done, 1 diverged, 1 up to date" in r.output
+    assert "0 done, 1 diverged, 2 up to date" in r.output
     assert r.exit_code == 1  # the wild log's output is flagged
 
 
 def test_a_failed_write_is_reported_with_exit_4(logs, tmp_path, monkeypatch):
+    """A full disk while one output of a batch is written (after its first chunk): that log
+    fails, its file is gone, the other log of the batch is written."""
     out = tmp_path / "out"
-    real_write = pipeline.write_outputs
-
-    def full_disk(path, log, est, metadata=None, **kw):
-        if Path(path).name == "curve.mcap":
-            raise OSError(28, "No space left on device")
-        real_write(path, log, est, metadata, **kw)
-
-    monkeypatch.setattr(pipeline, "write_outputs", full_disk)
+    _failing_outputs(monkeypatch, "curve.mcap", OSError(28, "No space left on device"),
+                     after_blocks=1)
     r = runner.invoke(app, ["filter", str(logs["walk"]), str(logs["curve"]), "-o", str(out),
                             *FAST])
     assert r.exit_code == 4, r.output
     assert "curve.mcap: FAILED: " in r.output and "No space left on device" in r.output
     assert "curve.mcap: FAILED: " in r.stderr and "curve.mcap: FAILED: " not in r.stdout
     assert (out / "walk.mcap").exists() and not (out / "curve.mcap").exists()
+    assert _stale_temporaries(out) == []
+
+
+def test_outputs_written_as_the_filter_goes_are_the_whole_estimates_files(logs, tmp_path):
+    """``jaxest filter`` writes each output a chunk at a time (chunks of 256 steps here, two
+    logs of 500 and 400 steps in one batch); every file is byte for byte the one
+    ``write_outputs`` writes of the log's whole estimate, with the same metadata, and the
+    table that ``--export`` writes from it is the estimate's."""
+    out = tmp_path / "out"
+    two = [logs["walk"], logs["curve"]]
+    r = runner.invoke(app, ["filter", *map(str, two), "-o", str(out), *FAST, "--export", "csv"])
+    assert r.exit_code == 0, r.output
+    config = pipeline.estimator_config("thesis", theta=0.0)  # FAST's
+    lgs = [io.read_log(p) for p in two]
+    ests = pipeline.estimate_steps(
+        [pipeline.steps_from_log(lg, config) for lg in lgs],
+        [pipeline.params_from_log(lg, "SIM", config) for lg in lgs],
+        pipeline.noise_for("SIM", config), config, chunk=256)
+    for p, lg, est in zip(two, lgs, ests):
+        meta = _meta(out / p.name)["jaxest.estimate"]
+        del meta["source_log"]
+        whole = tmp_path / f"whole_{p.name}"
+        pipeline.write_outputs(whole, lg, est, metadata=meta, config=config)
+        assert (out / p.name).read_bytes() == whole.read_bytes()
+        table = tmp_path / f"whole_{p.stem}.csv"  # the table of the whole estimate
+        tables.export(tables.estimate_frame(lg.t_ns, est, config), table, "csv")
+        assert (out / f"{p.stem}.csv").read_bytes() == table.read_bytes()
 
 
 def _flat(text: str) -> str:

@@ -175,6 +175,50 @@ def nis_window(
     return xp.where(high | bad, NIS_HIGH, 0).astype(np.int32), ratio
 
 
+class NisCarry(NamedTuple):
+    """What :func:`nis_window_chunk` carries from one time chunk to the next: the last
+    ``window`` running sums (..., W) of the NIS and of its degrees of freedom (0 before the
+    log's start), and whether the log has started (a chunk before)."""
+
+    nis: np.ndarray
+    dof: np.ndarray
+    started: bool
+
+
+def nis_carry(batch: tuple[int, ...], config: HealthConfig = HealthConfig()) -> NisCarry:
+    """The :class:`NisCarry` at a log's start for logs of shape ``batch`` (e.g. (B,))."""
+    zeros = np.zeros(tuple(batch) + (int(config.window),))
+    return NisCarry(zeros, zeros.copy(), False)
+
+
+def nis_window_chunk(carry: NisCarry, nis: np.ndarray, dof: np.ndarray,
+                     config: HealthConfig = HealthConfig()
+                     ) -> tuple[NisCarry, np.ndarray, np.ndarray]:
+    """:func:`nis_window` of a log a time chunk at a time, on the host: ``(carry, flags,
+    ratio)`` of the chunk's steps ``nis``, ``dof`` (..., n), bit for bit those of the whole
+    log's steps (the running sums are added in the same order; a test holds them equal)."""
+    nis, dof = np.asarray(nis), np.asarray(dof, np.asarray(nis).dtype)
+    bad = (dof > 0) & ~np.isfinite(nis)
+    good = np.where(bad | (dof <= 0), 0.0, nis)
+    W = int(config.window)
+
+    def windowed(x, tail):  # the sums over the last W steps, and the new tail
+        if carry.started:  # continue the running sum: the same additions as the whole log's
+            c = np.cumsum(np.concatenate([tail[..., -1:], x], -1), axis=-1)[..., 1:]
+        else:
+            c = np.cumsum(x, axis=-1)
+        both = np.concatenate([tail, c], -1)
+        return c - both[..., : c.shape[-1]], both[..., -W:]
+
+    (s_nis, t_nis), (s_dof, t_dof) = windowed(good, carry.nis), windowed(
+        np.where(bad, 0.0, dof), carry.dof)
+    filled = s_dof >= config.min_dof
+    ratio = np.where(filled, s_nis / np.where(filled, s_dof, 1.0), np.nan)
+    high = filled & (s_nis > config.nis_factor * s_dof)
+    flags = np.where(high | bad, NIS_HIGH, 0).astype(np.int32)
+    return NisCarry(t_nis, t_dof, True), flags, ratio
+
+
 def step_health(
     mean: Array, cov: Array, nis: Array, dof: Array, config: HealthConfig = HealthConfig()
 ) -> StepHealth:

@@ -10,7 +10,8 @@ One module per concern, each importing the others directly:
 * :mod:`~jaxest.logs.align`: topics onto the plan's steps, plausibility limits, dropouts;
 * :mod:`~jaxest.logs.read`: :class:`Log`, :class:`Truth`, :func:`read_log`,
   :func:`read_topics`;
-* :mod:`~jaxest.logs.write`: :func:`write_log`, :func:`write_estimate`;
+* :mod:`~jaxest.logs.write`: :func:`write_log`, :func:`write_estimate`,
+  :func:`open_estimate`;
   :mod:`~jaxest.logs.atomic`: :func:`atomic_path`, :func:`write_json`;
 * :mod:`~jaxest.logs.mcap_writer` (the MCAP records), :mod:`~jaxest.logs.cdr` (ROS 2
   messages), :mod:`~jaxest.logs.bags` and :mod:`~jaxest.logs.bag_io` (ROS bags in),
@@ -26,10 +27,11 @@ from jaxest.logs.align import DROPOUT_S, PLAN_GAP_FACTOR, PLAN_LIMITS, SENSOR_LI
 from jaxest.logs.atomic import atomic_path, write_json
 from jaxest.logs.errors import LogFormatError
 from jaxest.logs.read import Log, Truth, read_log, read_topics
-from jaxest.logs.write import write_estimate, write_log
+from jaxest.logs.write import EstimateFile, open_estimate, write_estimate, write_log
 
 __all__ = [
     "DROPOUT_S",
+    "EstimateFile",
     "Log",
     "LogFormatError",
     "PLAN_GAP_FACTOR",
@@ -37,6 +39,7 @@ __all__ = [
     "SENSOR_LIMITS",
     "Truth",
     "atomic_path",
+    "open_estimate",
     "read_log",
     "read_topics",
     "write_estimate",

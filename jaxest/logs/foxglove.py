@@ -86,16 +86,18 @@ class Poses(NamedTuple):
 
 
 def poses(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray,
-          rows: np.ndarray | None = None) -> Poses:
+          rows: np.ndarray | None = None, start: int = 0) -> Poses:
     """The frames of the module docstring from a :class:`jaxest.io.Log`'s plan and the
     estimate (``x_V``, ``x_S`` (T, 6), ``com_position`` (T, 3) in I); with ``rows`` (n,)
-    int, at those steps only (leading axis n)."""
-    def at(a: Any) -> np.ndarray:
+    int, at those steps only (leading axis n). ``start``: the estimate's arrays hold the
+    steps from ``start`` on (``rows`` are the log's steps)."""
+    def at(a: Any, shift: int = 0) -> np.ndarray:
         a = np.asarray(a, np.float64)
-        return a if rows is None else a[rows]
+        return a if rows is None else a[rows - shift]
 
-    q_wI = rotations.about(2, at(world_yaw(log.switch, log.switch_yaw)))
-    x_V, x_S = at(x_V), at(x_S)
+    end = None if rows is None or rows.size == 0 else int(rows.max()) + 1
+    q_wI = rotations.about(2, at(world_yaw(log.switch[:end], log.switch_yaw[:end])))
+    x_V, x_S = at(x_V, start), at(x_S, start)
     p_wI = np.zeros((q_wI.shape[0], 3))
     p_IT = np.stack([x_S[:, 2], x_V[:, 2], 0.5 * (x_V[:, 1] + x_S[:, 1])], axis=1)
     q_IT = rotations.tilt(x_V[:, 0], x_S[:, 0])
@@ -105,17 +107,22 @@ def poses(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray,
     alpha = at(log.foot_tilt_correction)
     right = (at(log.right_foot_position), rotations.tilt(alpha[:, 0], alpha[:, 2]))
     left = (at(log.left_foot_position), rotations.tilt(alpha[:, 1], alpha[:, 3]))
-    com = (p_wI + rotations.rotate(q_wI, at(com_position)),
+    com = (p_wI + rotations.rotate(q_wI, at(com_position, start)),
            rotations.multiply(q_wI, rotations.multiply(q_IT, q_Timu)))
     return Poses((p_wI, q_wI), (p_IT, q_IT), (at(log.com_position), q_Timu), right, left, com)
 
 
-def _every(t_ns: np.ndarray, rate_hz: float) -> np.ndarray:
-    """Indices of the steps kept at about ``rate_hz`` (the first step always)."""
-    if rate_hz <= 0 or t_ns.size == 0:
+def _every(t_ns: np.ndarray, rate_hz: float, start: int = 0, stop: int | None = None
+           ) -> np.ndarray:
+    """Indices of the steps kept at about ``rate_hz`` (the first step always), those from
+    ``start`` to ``stop`` only (the same steps whatever the span)."""
+    stop = t_ns.shape[0] if stop is None else stop
+    if rate_hz <= 0 or stop <= start:
         return np.zeros(0, np.int64)
-    slot = (t_ns - t_ns[0]) // int(round(1e9 / rate_hz))
-    return np.flatnonzero(np.r_[True, np.diff(slot) > 0])
+    lo = max(start - 1, 0)
+    slot = (t_ns[lo:stop] - t_ns[0]) // int(round(1e9 / rate_hz))
+    new = np.r_[True, np.diff(slot) > 0] if lo == start else np.diff(slot) > 0
+    return start + np.flatnonzero(new)
 
 
 def _schema(title: str, properties: dict) -> bytes:
@@ -143,15 +150,17 @@ POSE_IN_FRAME_SCHEMA = _schema("foxglove.PoseInFrame", {
 
 
 def topics(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray,
-           rate_hz: float = RATE_HZ) -> dict[str, Topic]:
+           rate_hz: float = RATE_HZ, start: int = 0) -> dict[str, Topic]:
     """``{"/foxglove/tf": ..., "/foxglove/com": ...}`` for :func:`jaxest.io.write_estimate`
     (empty with ``rate_hz`` 0). Non-finite estimates (a diverged filter) are written as they
-    are (null): Foxglove then shows nothing for that step."""
+    are (null): Foxglove then shows nothing for that step. ``start``: the estimate's arrays
+    hold the log's steps ``start`` .. ``start + len(x_V)`` (a block of a filter that writes
+    as it goes), and the topics that block's messages: the same as of the whole log."""
     t_ns = np.asarray(log.t_ns, np.int64)
-    idx = _every(t_ns, rate_hz)
+    idx = _every(t_ns, rate_hz, start, start + np.shape(x_V)[0])
     if idx.size == 0:
         return {}
-    P = poses(log, x_V, x_S, com_position, rows=idx)  # at the kept steps only
+    P = poses(log, x_V, x_S, com_position, rows=idx, start=start)  # at the kept steps only
     links = (("world", "I", P.world_I), ("I", "T", P.I_T), ("T", "imu", P.T_imu),
              ("T", "right_foot", P.T_right), ("T", "left_foot", P.T_left))
     times = t_ns[idx]

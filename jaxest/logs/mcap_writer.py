@@ -145,6 +145,123 @@ class _Out:
         return start
 
 
+class Writer:
+    """An MCAP file written block by block: :meth:`add` blocks of messages in log_time order,
+    then :meth:`finish` (the metadata, the summary, the footer). :func:`write` is the same in
+    one call; a block given to :meth:`add` may be of any size (the chunks close where the
+    bytes say, not where the blocks end), so the file does not depend on how the messages
+    were cut into blocks."""
+
+    def __init__(self, f: BinaryIO, schemas: Sequence[tuple[str, str, bytes]],
+                 channels: Sequence[tuple[int, str, str]], *, compression: str = "zstd",
+                 chunk_size: int = 1 << 20, library: str = "jaxest") -> None:
+        self._name, self._compress = _compressor(compression)
+        self._out = out = _Out(f)
+        self._chunk_size = chunk_size
+        out.write(MAGIC)
+        out.write(_record(HEADER, _string("") + _string(library)))
+        self._schemas = [_record(SCHEMA, _U16.pack(i + 1) + _string(n) + _string(enc)
+                                 + _U32.pack(len(data)) + data)
+                         for i, (n, enc, data) in enumerate(schemas)]
+        self._channels = [_record(CHANNEL, _U16.pack(cid) + _U16.pack(s + 1) + _string(topic)
+                                  + _string(enc) + _map({}))
+                          for cid, (s, topic, enc) in enumerate(channels)]
+        for r in self._schemas + self._channels:
+            out.write(r)
+        self._seq = np.zeros(len(channels), np.int64)  # each channel's next sequence number
+        self._chunk_indexes: list[bytes] = []
+        self._chunk: list[_Block] = []  # the current chunk's messages, block by block
+        self._size = 0  # its records' bytes
+        self._t_first: int | None = None
+        self._t_last: int | None = None
+
+    def add(self, cids: np.ndarray, times: np.ndarray, payloads: Sequence[bytes]) -> None:
+        """Messages ``(channel ids (n,), log_times [ns] (n,), n payloads)``, in log_time order
+        and after every message added before; publish_time is log_time, sequence counts per
+        channel from 0."""
+        block = _numbered(cids, times, payloads, self._seq)
+        if block is None:
+            return
+        self._t_first = int(block.t[0]) if self._t_first is None else self._t_first
+        self._t_last = int(block.t[-1])
+        for piece, self._size in _cut(block, self._size, self._chunk_size):
+            self._chunk.append(piece)
+            if self._size >= self._chunk_size:
+                self._flush()
+
+    def _flush(self) -> None:
+        out, blocks = self._out, self._chunk
+        self._chunk, self._size = [], 0
+        records = b"".join(part for blk in blocks for part in blk.records())
+        start, end = int(blocks[0].t[0]), int(blocks[-1].t[-1])
+        data = self._compress(records) if self._compress is not None else records
+        body = (_U64.pack(start) + _U64.pack(end) + _U64.pack(len(records))
+                + _U32.pack(zlib.crc32(records)) + _string(self._name) + _U64.pack(len(data))
+                + data)
+        chunk_at = out.write(_record(CHUNK, body))
+        chunk_len = out.pos - chunk_at
+        offsets = {}
+        index_at = out.pos
+        cid = np.concatenate([blk.cid for blk in blocks])
+        pairs_all = np.stack([np.concatenate([blk.t for blk in blocks]),
+                              np.concatenate([blk.offset for blk in blocks])], -1).astype("<u8")
+        for c in range(self._seq.shape[0]):
+            pairs = pairs_all[cid == c].tobytes()  # (log_time, offset) in log_time order
+            if pairs:
+                offsets[c] = out.write(_record(MESSAGE_INDEX, _U16.pack(c)
+                                               + _U32.pack(len(pairs)) + pairs))
+        offset_map = b"".join(_U16.pack(c) + _U64.pack(o) for c, o in offsets.items())
+        self._chunk_indexes.append(_record(
+            CHUNK_INDEX, _U64.pack(start) + _U64.pack(end) + _U64.pack(chunk_at)
+            + _U64.pack(chunk_len) + _U32.pack(len(offset_map)) + offset_map
+            + _U64.pack(out.pos - index_at) + _string(self._name) + _U64.pack(len(data))
+            + _U64.pack(len(records))))
+
+    def finish(self, metadata: Mapping[str, Mapping[str, str]] | None = None) -> None:
+        """The last chunk, the metadata records ``{name: {key: value}}``, the summary and the
+        footer."""
+        out = self._out
+        if self._chunk:
+            self._flush()
+        counts = self._seq.tolist()
+        metadata_indexes = []
+        for key, values in (metadata or {}).items():
+            rec = _record(METADATA, _string(key)
+                          + _map({str(k): str(v) for k, v in values.items()}))
+            at = out.write(rec)
+            metadata_indexes.append(_record(METADATA_INDEX, _U64.pack(at) + _U64.pack(len(rec))
+                                            + _string(key)))
+        out.write(_record(DATA_END, _U32.pack(out.crc)))
+
+        summary_start = out.pos
+        out.crc = 0
+        stats_counts = b"".join(_U16.pack(c) + _U64.pack(n) for c, n in enumerate(counts))
+        statistics = _record(STATISTICS, _U64.pack(sum(counts)) + _U16.pack(len(self._schemas))
+                             + _U32.pack(len(counts)) + _U32.pack(0)
+                             + _U32.pack(len(metadata or {}))
+                             + _U32.pack(len(self._chunk_indexes))
+                             + _U64.pack(self._t_first or 0) + _U64.pack(self._t_last or 0)
+                             + _U32.pack(len(stats_counts)) + stats_counts)
+        groups = []
+        for opcode, records in ((SCHEMA, self._schemas), (CHANNEL, self._channels),
+                                (STATISTICS, [statistics]), (CHUNK_INDEX, self._chunk_indexes),
+                                (METADATA_INDEX, metadata_indexes)):
+            if records:
+                at = out.pos
+                for r in records:
+                    out.write(r)
+                groups.append((opcode, at, out.pos - at))
+        summary_offset_start = out.pos
+        for opcode, at, length in groups:
+            out.write(_record(SUMMARY_OFFSET, bytes([opcode]) + _U64.pack(at)
+                              + _U64.pack(length)))
+        footer_head = struct.pack("<BQ", FOOTER, 20) + _U64.pack(summary_start) + _U64.pack(
+            summary_offset_start)
+        crc = zlib.crc32(footer_head, out.crc)
+        out.write(footer_head + _U32.pack(crc))
+        out.write(MAGIC)
+
+
 def write(
     f: BinaryIO,
     schemas: Sequence[tuple[str, str, bytes]],
@@ -156,7 +273,7 @@ def write(
     chunk_size: int = 1 << 20,
     library: str = "jaxest",
 ) -> None:
-    """Write an MCAP file to ``f``.
+    """Write an MCAP file to ``f`` (a :class:`Writer` in one call).
 
     Args:
         schemas: ``(name, encoding, data)`` per schema; schema ids are 1, 2, ... in order.
@@ -171,97 +288,8 @@ def write(
         chunk_size: uncompressed bytes of records per chunk (a chunk closes after the
             message that crosses it).
     """
-    name, compress = _compressor(compression)
-    out = _Out(f)
-    out.write(MAGIC)
-    out.write(_record(HEADER, _string("") + _string(library)))
-    schema_records = [_record(SCHEMA, _U16.pack(i + 1) + _string(n) + _string(enc)
-                              + _U32.pack(len(data)) + data)
-                      for i, (n, enc, data) in enumerate(schemas)]
-    channel_records = [_record(CHANNEL, _U16.pack(cid) + _U16.pack(s + 1) + _string(topic)
-                               + _string(enc) + _map({}))
-                       for cid, (s, topic, enc) in enumerate(channels)]
-    for r in schema_records + channel_records:
-        out.write(r)
-
-    n_ch = len(channels)
-    seq = np.zeros(n_ch, np.int64)  # the next sequence number of each channel
-    chunk_indexes: list[bytes] = []
-    chunk: list[_Block] = []  # the current chunk's messages, block by block
-    size = 0  # its records' bytes
-    t_first = t_last = None
-
-    def flush() -> None:
-        nonlocal chunk, size
-        blocks = chunk
-        chunk, size = [], 0
-        records = b"".join(part for blk in blocks for part in blk.records())
-        start, end = int(blocks[0].t[0]), int(blocks[-1].t[-1])
-        data = compress(records) if compress is not None else records
-        body = (_U64.pack(start) + _U64.pack(end) + _U64.pack(len(records))
-                + _U32.pack(zlib.crc32(records)) + _string(name) + _U64.pack(len(data)) + data)
-        chunk_at = out.write(_record(CHUNK, body))
-        chunk_len = out.pos - chunk_at
-        offsets = {}
-        index_at = out.pos
-        cid = np.concatenate([blk.cid for blk in blocks])
-        pairs_all = np.stack([np.concatenate([blk.t for blk in blocks]),
-                              np.concatenate([blk.offset for blk in blocks])], -1).astype("<u8")
-        for c in range(n_ch):
-            pairs = pairs_all[cid == c].tobytes()  # (log_time, offset) in log_time order
-            if pairs:
-                offsets[c] = out.write(_record(MESSAGE_INDEX, _U16.pack(c)
-                                               + _U32.pack(len(pairs)) + pairs))
-        offset_map = b"".join(_U16.pack(c) + _U64.pack(o) for c, o in offsets.items())
-        chunk_indexes.append(_record(CHUNK_INDEX, _U64.pack(start) + _U64.pack(end)
-                                     + _U64.pack(chunk_at) + _U64.pack(chunk_len)
-                                     + _U32.pack(len(offset_map)) + offset_map
-                                     + _U64.pack(out.pos - index_at) + _string(name)
-                                     + _U64.pack(len(data)) + _U64.pack(len(records))))
-
+    w = Writer(f, schemas, channels, compression=compression, chunk_size=chunk_size,
+               library=library)
     for cids, times, payloads in messages:
-        block = _numbered(cids, times, payloads, seq)
-        if block is None:
-            continue
-        t_first = int(block.t[0]) if t_first is None else t_first
-        t_last = int(block.t[-1])
-        for piece, size in _cut(block, size, chunk_size):
-            chunk.append(piece)
-            if size >= chunk_size:
-                flush()
-    if chunk:
-        flush()
-    counts = seq.tolist()
-
-    metadata_indexes = []
-    for key, values in (metadata or {}).items():
-        rec = _record(METADATA, _string(key) + _map({str(k): str(v) for k, v in values.items()}))
-        at = out.write(rec)
-        metadata_indexes.append(_record(METADATA_INDEX, _U64.pack(at) + _U64.pack(len(rec))
-                                        + _string(key)))
-    out.write(_record(DATA_END, _U32.pack(out.crc)))
-
-    summary_start = out.pos
-    out.crc = 0
-    stats_counts = b"".join(_U16.pack(c) + _U64.pack(n) for c, n in enumerate(counts))
-    statistics = _record(STATISTICS, _U64.pack(sum(counts)) + _U16.pack(len(schemas))
-                         + _U32.pack(n_ch) + _U32.pack(0) + _U32.pack(len(metadata or {}))
-                         + _U32.pack(len(chunk_indexes)) + _U64.pack(t_first or 0)
-                         + _U64.pack(t_last or 0) + _U32.pack(len(stats_counts)) + stats_counts)
-    groups = []
-    for opcode, records in ((SCHEMA, schema_records), (CHANNEL, channel_records),
-                            (STATISTICS, [statistics]), (CHUNK_INDEX, chunk_indexes),
-                            (METADATA_INDEX, metadata_indexes)):
-        if records:
-            at = out.pos
-            for r in records:
-                out.write(r)
-            groups.append((opcode, at, out.pos - at))
-    summary_offset_start = out.pos
-    for opcode, at, length in groups:
-        out.write(_record(SUMMARY_OFFSET, bytes([opcode]) + _U64.pack(at) + _U64.pack(length)))
-    footer_head = struct.pack("<BQ", FOOTER, 20) + _U64.pack(summary_start) + _U64.pack(
-        summary_offset_start)
-    crc = zlib.crc32(footer_head, out.crc)
-    out.write(footer_head + _U32.pack(crc))
-    out.write(MAGIC)
+        w.add(cids, times, payloads)
+    w.finish(metadata)

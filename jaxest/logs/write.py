@@ -13,6 +13,7 @@ This module imports numpy and (optionally) ``orjson``; never JAX.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
@@ -33,7 +34,7 @@ try:  # optional fast JSON; the standard library is the fallback (and writes NaN
 except ImportError:  # pragma: no cover - exercised only without orjson
     _orjson = None
 
-__all__ = ["write_estimate", "write_log"]
+__all__ = ["open_estimate", "write_estimate", "write_log"]
 
 
 def _dumps(obj: Any) -> bytes:
@@ -210,6 +211,75 @@ def _json_stream(
     return _Stream(topic, schema, schema_data, t_ns, _json_objects(names, arrays, idx, extra))
 
 
+class _McapFile:
+    """A file of streams being written (:func:`_open_mcap`): :meth:`write` adds streams of
+    messages later than every message before; the channels are those of the first call's
+    streams (a later stream must be on one of them; an empty one is skipped)."""
+
+    def __init__(self, f: Any, compression: str, chunk_size: int) -> None:
+        self._f, self._compression, self._chunk_size = f, compression, chunk_size
+        self._writer: Any = None
+        self._channel: dict[str, int] = {}
+        self._last = -1  # the latest log_time written
+        self.metadata: dict[str, dict[str, str]] = {}  # written at the end
+
+    def write(self, streams: Sequence[_Stream]) -> None:
+        from jaxest.logs import mcap_writer
+
+        for s in streams:
+            if s.t_ns.size and ((np.diff(s.t_ns) <= 0).any() or s.t_ns.min() < 0):
+                raise ValueError(f"{s.topic}: log_time must be non-negative, strictly increasing")
+        if self._writer is None:
+            schemas: list[tuple[str, str, bytes]] = []
+            schema_of: dict[tuple[str, bytes], int] = {}
+            channels: list[tuple[int, str, str]] = []
+            for s in streams:
+                key = (s.schema, s.schema_data)
+                if key not in schema_of:
+                    schema_of[key] = len(schemas)
+                    schemas.append((s.schema, "jsonschema", s.schema_data))
+                self._channel[s.topic] = len(channels)
+                channels.append((schema_of[key], s.topic, "json"))
+            self._writer = mcap_writer.Writer(self._f, schemas, channels,
+                                              compression=self._compression,
+                                              chunk_size=self._chunk_size, library="jaxest.io")
+        streams = [s for s in streams if s.t_ns.size]
+        for s in streams:
+            if s.topic not in self._channel:
+                raise ValueError(f"{s.topic}: a topic that the file's first block did not have")
+            if int(s.t_ns[0]) <= self._last:
+                raise ValueError(f"{s.topic}: log_time {int(s.t_ns[0])} is not after the "
+                                 f"messages written before ({self._last})")
+        ids = np.array([self._channel[s.topic] for s in streams], np.int64)
+        for w, t, payloads in _merged(streams):
+            self._writer.add(ids[w], t, payloads)
+        if streams:
+            self._last = max(int(s.t_ns[-1]) for s in streams)
+
+    def finish(self) -> None:
+        meta = {name: {str(k): str(v) for k, v in data.items()}
+                for name, data in self.metadata.items()}
+        if self._writer is None:
+            self.write([])
+        self._writer.finish(meta)
+
+
+@contextlib.contextmanager
+def _open_mcap(path: str | os.PathLike, compression: str, chunk_size: int
+               ) -> Iterator[_McapFile]:
+    """An MCAP file written atomically (:mod:`jaxest.logs.mcap_writer`), its streams added a
+    block of time at a time: complete, with its summary and metadata, once the block ends
+    without an exception; otherwise never there."""
+    if compression not in ("zstd", "lz4", "none", ""):
+        raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        out = _McapFile(f, compression, chunk_size)
+        yield out
+        out.finish()
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def _write_mcap(
     path: str,
     streams: Sequence[_Stream],
@@ -217,30 +287,13 @@ def _write_mcap(
     compression: str,
     chunk_size: int,
 ) -> None:
-    """Write streams interleaved in log_time order (ties: stream order) atomically
-    (:mod:`jaxest.logs.mcap_writer`)."""
-    from jaxest.logs import mcap_writer
-
-    if compression not in ("zstd", "lz4", "none", ""):
-        raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
-    for s in streams:
+    """Write streams interleaved in log_time order (ties: stream order) atomically."""
+    for s in streams:  # before any file is made
         if s.t_ns.size and ((np.diff(s.t_ns) <= 0).any() or s.t_ns.min() < 0):
             raise ValueError(f"{s.topic}: log_time must be non-negative, strictly increasing")
-    schemas: list[tuple[str, str, bytes]] = []
-    schema_of: dict[tuple[str, bytes], int] = {}
-    channels = []
-    for s in streams:
-        key = (s.schema, s.schema_data)
-        if key not in schema_of:
-            schema_of[key] = len(schemas)
-            schemas.append((s.schema, "jsonschema", s.schema_data))
-        channels.append((schema_of[key], s.topic, "json"))
-    meta = {name: {str(k): str(v) for k, v in data.items()} for name, data in metadata.items()}
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        mcap_writer.write(f, schemas, channels, _merged(streams), meta, compression=compression,
-                          chunk_size=chunk_size, library="jaxest.io")
-        f.flush()
-        os.fsync(f.fileno())
+    with _open_mcap(path, compression, chunk_size) as out:
+        out.write(streams)
+        out.metadata = {k: dict(v) for k, v in metadata.items()}
 
 
 def _merged(streams: Sequence[_Stream], per_stream: int = 4096
@@ -520,6 +573,17 @@ def write_estimate(
     Raises:
         ValueError: wrong shapes or times; nothing is written then.
     """
+    streams = _estimate_streams(t, x_V, x_S, P_V_diag, P_S_diag, com_position, com_velocity,
+                                extra_topics, message_topics)
+    _write_mcap(os.fspath(path), streams, {k: dict(v) for k, v in (metadata or {}).items()},
+                compression, 1 << 20)
+
+
+def _estimate_streams(t: Any, x_V: Any, x_S: Any, P_V_diag: Any, P_S_diag: Any,
+                      com_position: Any, com_velocity: Any,
+                      extra_topics: Mapping[str, Any] | None,
+                      message_topics: Mapping[str, Any] | None) -> list[_Stream]:
+    """The streams of :func:`write_estimate` (its arguments, checked)."""
     t_ns = _times_ns(t, "write_estimate t")
     T = t_ns.shape[0]
     values = dict(
@@ -551,10 +615,35 @@ def write_estimate(
         times = np.asarray(times, np.int64)
         if times.size:
             streams.append(_Stream(topic, schema, schema_data, times, map(_dumps, objs)))
-    _write_mcap(
-        os.fspath(path),
-        streams,
-        {k: dict(v) for k, v in (metadata or {}).items()},
-        compression,
-        1 << 20,
-    )
+    return streams
+
+
+class EstimateFile(NamedTuple):
+    """An estimate file being written a block of steps at a time (:func:`open_estimate`)."""
+
+    file: _McapFile
+
+    def add(self, t: Any, x_V: Any, x_S: Any, P_V_diag: Any, P_S_diag: Any,
+            com_position: Any, com_velocity: Any, extra_topics: Mapping[str, Any] | None = None,
+            message_topics: Mapping[str, Any] | None = None) -> None:
+        """The next steps, later than those added before: :func:`write_estimate`'s arguments
+        for them (every block the same topics and fields as the first; a message topic may
+        have no message in a block)."""
+        self.file.write(_estimate_streams(t, x_V, x_S, P_V_diag, P_S_diag, com_position,
+                                          com_velocity, extra_topics, message_topics))
+
+    def set_metadata(self, metadata: Mapping[str, Mapping[str, str]]) -> None:
+        """The metadata records ``{name: {key: value}}`` written when the file closes."""
+        self.file.metadata = {k: dict(v) for k, v in metadata.items()}
+
+
+@contextlib.contextmanager
+def open_estimate(path: str | os.PathLike, *, compression: str = "zstd"
+                  ) -> Iterator[EstimateFile]:
+    """:func:`write_estimate` a block of steps at a time, for a filter that writes as it
+    goes: ``with open_estimate(p) as out: out.add(...); ...; out.set_metadata(...)``. The
+    file is the one :func:`write_estimate` writes of the same steps, byte for byte (the
+    chunks close where the bytes say, whatever the blocks); it appears, complete, when the
+    block ends without an exception, and never otherwise."""
+    with _open_mcap(os.fspath(path), compression, 1 << 20) as out:
+        yield EstimateFile(out)

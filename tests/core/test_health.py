@@ -267,3 +267,24 @@ def test_host_and_jax_health_agree():
         else:
             np.testing.assert_array_equal(a, b)
     assert host[2].flags.tolist() == [H.NONFINITE, H.NIS_HIGH, H.NIS_HIGH]
+
+
+@pytest.mark.parametrize("T", [1, 249, 250, 251, 3001])
+def test_the_nis_window_a_chunk_at_a_time_is_the_whole_logs_bit_for_bit(T):
+    """``nis_window_chunk`` over chunks of 1 to 1024 steps (what ``jaxest filter`` computes as
+    it writes) gives the flags and ratios of ``nis_window`` over the whole log, bit for bit:
+    NaN innovations, steps without a measurement and negative zeros included."""
+    rng = np.random.default_rng(T)
+    nis = rng.chisquare(3, (2, T))
+    dof = rng.integers(0, 4, (2, T)).astype(float)
+    nis[0, ::17] = np.nan
+    nis[1, ::13] = -0.0
+    flags, ratio = H.nis_window(nis, dof)
+    for size in (1, 7, 250, 1024):
+        carry, got = H.nis_carry((2,)), []
+        for s in range(0, T, size):
+            carry, f, r = H.nis_window_chunk(carry, nis[:, s:s + size], dof[:, s:s + size])
+            got.append((f, r))
+        np.testing.assert_array_equal(np.concatenate([f for f, _ in got], -1), flags)
+        r = np.concatenate([r for _, r in got], -1)
+        assert np.array_equal(r.view(np.int64), ratio.view(np.int64))  # the same bits

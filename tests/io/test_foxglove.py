@@ -168,3 +168,35 @@ def test_poses_at_some_rows_are_those_rows_of_every_pose(curve):
     for (p, q), (ps, qs) in zip(every, some):
         np.testing.assert_array_equal(p[rows], ps)
         np.testing.assert_array_equal(q[rows], qs)
+
+
+def test_an_output_written_a_block_at_a_time_is_the_whole_estimates_file(curve, tmp_path):
+    """``open_outputs`` (what ``jaxest filter`` writes as its filter goes), given the steps in
+    blocks of 1 to 1000 steps (some without a step of the Foxglove topics), writes the file
+    ``write_outputs`` writes of the whole estimate, byte for byte: the topics, the 50 Hz
+    frames, the chunks, the health metadata. A block that does not come after the steps
+    before it is refused, and no file is left."""
+    from jaxest import pipeline
+    from jaxest.core import health as H
+
+    T = curve.t_ns.shape[0]
+    ratio = np.random.default_rng(0).uniform(0.5, 2.0, T)
+    est = _estimate_of_truth(curve)._replace(health=np.zeros(T, np.int32), nis_ratio=ratio)
+    est = est._replace(health_summary=H.summarize(H.StepHealth(est.health, ratio)))
+    whole, blocks = tmp_path / "whole.mcap", tmp_path / "blocks.mcap"
+    pipeline.write_outputs(whole, curve, est, metadata={"steps": str(T)})
+    cuts = [0, 1, 2, 3, 30, 1030, 1031, T]
+    with pipeline.open_outputs(blocks, curve) as out:
+        for s, e in zip(cuts, cuts[1:]):
+            out.add(s, pipeline.LogEstimate._make(
+                a[s:e] if isinstance(a, np.ndarray) else a for a in est))
+        out.finish(est.health_summary, 0, {"steps": str(T)})
+    assert blocks.read_bytes() == whole.read_bytes()
+    late = tmp_path / "late.mcap"
+    with pytest.raises(ValueError, match="is not after the messages written before"):
+        with pipeline.open_outputs(late, curve) as out:
+            out.add(10, pipeline.LogEstimate._make(
+                a[10:20] if isinstance(a, np.ndarray) else a for a in est))
+            out.add(5, pipeline.LogEstimate._make(
+                a[5:20] if isinstance(a, np.ndarray) else a for a in est))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocks.mcap", "whole.mcap"]
