@@ -402,9 +402,9 @@ def return_large_blocks() -> None:
     once: ``mallopt(M_MMAP_THRESHOLD, 128 KiB)`` fixes the threshold, which glibc otherwise
     raises to the largest block freed so far, so that later blocks of that size come from the
     heap and the freed ones of the filter's chunks and the writer's blocks stay with the
-    process. Process-wide and lasting, so the command line calls it (``jaxest filter``: on a
-    10-minute log the peak RSS 0.62-0.64 -> 0.59 GB, the 6 s walk's run level); a library
-    user may. Nothing without glibc."""
+    process. Process-wide and lasting, so the command line calls it (``jaxest filter``: 0.02-
+    0.03 GB off a 10-minute log's peak RSS, for 0.4-0.9 s more reading; the 6 s walk's run
+    level); a library user may. Nothing without glibc."""
     libc = _libc()
     if libc is not None:
         libc.mallopt(-3, 128 * 1024)  # M_MMAP_THRESHOLD
@@ -513,7 +513,7 @@ def _write_and_finish(g: tuple, est: pipeline.LogEstimate, settings: Settings, f
         with stop.writing(target):
             pipeline.write_outputs(target, lg, est, metadata=_metadata(g, len(est.mean), settings),
                                    config=settings.config)
-        _write_table(target, settings, stop, lambda: tables_frame(lg, est, settings))
+        _write_table(target, settings, stop, lambda: _estimate_table(lg, est, settings))
     except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
         finish(Outcome(str(log), str(target), "failed",
                        f"{target}: cannot write the output ({type(exc).__name__}: {exc})",
@@ -522,19 +522,21 @@ def _write_and_finish(g: tuple, est: pipeline.LogEstimate, settings: Settings, f
     _finish_written(g, est, len(est.mean), settings, finish)
 
 
-def tables_frame(lg: io.Log, est: pipeline.LogEstimate, settings: Settings):
+def _estimate_table(lg: io.Log, est: pipeline.LogEstimate, settings: Settings):
+    """The table of a log's whole estimate (``--export``)."""
     from jaxest import tables
 
     return tables.estimate_frame(lg.t_ns, est, settings.config)
 
 
 def _write_table(target: Path, settings: Settings, stop: Stop, frame_of) -> None:
+    """With ``--export``, the table ``frame_of()`` beside the output ``target``."""
     if settings.export:
         with stop.writing(table_path(target, settings.export)):
             _export(target, settings.export, frame_of)
 
 
-_SUMMED = ("log_likelihood", "iterations", "converged", "reset")
+_LINE_FIELDS = ("log_likelihood", "iterations", "converged", "reset")
 """The per-step fields a streamed log keeps whole for its outcome line (a few MB)."""
 _KEPT = ("mean", "com_position", "com_velocity")
 """... and those it keeps only where the log has truth to compare them with."""
@@ -560,7 +562,8 @@ def _stream_group(group: list, steps_b: list, params_b: list, noise, settings: S
             one.enter_context(stop.writing(g[1]))
             outs.append(one.enter_context(pipeline.open_outputs(g[1], g[2], settings.config)))
             files.append(one)
-            keep = _SUMMED + ("health", "nis_ratio") + (_KEPT if g[2].truth is not None else ())
+            keep = _LINE_FIELDS + ("health", "nis_ratio") + (_KEPT if g[2].truth is not None
+                                                              else ())
             kept.append({k: [] for k in keep})
 
         def fail(b: int, exc: BaseException) -> None:
