@@ -507,7 +507,7 @@ def _metadata(g: tuple, T: int, settings: Settings) -> dict:
 def _write_and_finish(g: tuple, est: pipeline.LogEstimate, settings: Settings, finish,
                       stop: Stop) -> None:
     """Write one log's whole estimate (and its table) and report its outcome."""
-    log, target, lg = g[0], g[1], g[2]
+    target, lg = g[1], g[2]
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         with stop.writing(target):
@@ -515,11 +515,17 @@ def _write_and_finish(g: tuple, est: pipeline.LogEstimate, settings: Settings, f
                                    config=settings.config)
         _write_table(target, settings, stop, lambda: _estimate_table(lg, est, settings))
     except Exception as exc:  # noqa: BLE001  (disk full, permissions, ...)
-        finish(Outcome(str(log), str(target), "failed",
-                       f"{target}: cannot write the output ({type(exc).__name__}: {exc})",
-                       "", 0), log)
+        _write_failed(g, exc, finish)
         return
     _finish_written(g, est, len(est.mean), settings, finish)
+
+
+def _write_failed(g: tuple, exc: BaseException, finish) -> None:
+    """The outcome of a log whose output (or table) could not be written."""
+    log, target = g[0], g[1]
+    finish(Outcome(str(log), str(target), "failed",
+                   f"{target}: cannot write the output ({type(exc).__name__}: {exc})", "", 0),
+           log)
 
 
 def _estimate_table(lg: io.Log, est: pipeline.LogEstimate, settings: Settings):
@@ -571,10 +577,7 @@ def _stream_group(group: list, steps_b: list, params_b: list, noise, settings: S
             files[b] = None
             assert one is not None
             one.__exit__(type(exc), exc, exc.__traceback__)  # the file is removed
-            log, target = group[b][0], group[b][1]
-            finish(Outcome(str(log), str(target), "failed",
-                           f"{target}: cannot write the output ({type(exc).__name__}: {exc})",
-                           "", 0), log)
+            _write_failed(group[b], exc, finish)
 
         for ch in pipeline.estimate_chunks(steps_b, params_b, noise, settings.config,
                                            chunk=settings.chunk, progress=report_progress,
@@ -607,12 +610,10 @@ def _stream_group(group: list, steps_b: list, params_b: list, noise, settings: S
                 complete.close()  # the file in place now
                 _write_table(g[1], settings, stop, lambda g=g: _table_of(g[1]))
             except Exception as exc:  # noqa: BLE001
-                if files[b] is not None:
+                if files[b] is not None:  # the output is removed, else its table failed
                     fail(b, exc)
                 else:
-                    finish(Outcome(str(g[0]), str(g[1]), "failed",
-                                   f"{g[1]}: cannot write the output ({type(exc).__name__}: "
-                                   f"{exc})", "", 0), g[0])
+                    _write_failed(g, exc, finish)
                 continue
             _finish_written(g, est, lengths[b], settings, finish)
 

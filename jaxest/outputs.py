@@ -87,6 +87,7 @@ class OutputFile(NamedTuple):
     log: io.Log
     config: E.EstimatorConfig | None
     foxglove_hz: float
+    yaw: np.ndarray  # (T,) the log's foxglove.world_yaw, computed once for every block
 
     def add(self, start: int, est: LogEstimate) -> None:
         """The log's steps ``start`` .. ``start + len(est.mean)``: ``est`` holds those steps'
@@ -100,7 +101,7 @@ class OutputFile(NamedTuple):
             t_ns, e["x_V"], e["x_S"], e["P_V_diag"], e["P_S_diag"], e["com_position"],
             e["com_velocity"], extra_topics=extra,
             message_topics=foxglove.topics(self.log, e["x_V"], e["x_S"], e["com_position"],
-                                           self.foxglove_hz, start=start))
+                                           self.foxglove_hz, start=start, yaw=self.yaw))
 
     def finish(self, summary: H.HealthSummary | None, resets: int,
                metadata: dict | None = None) -> None:
@@ -121,7 +122,8 @@ def open_outputs(path: str | Path, log: io.Log, config: E.EstimatorConfig | None
     writes of the whole estimate; it appears, complete, when the block ends without an
     exception, and never otherwise."""
     with io.open_estimate(path) as f:
-        yield OutputFile(f, log, config, foxglove_hz)
+        yield OutputFile(f, log, config, foxglove_hz, foxglove.world_yaw(log.switch,
+                                                                          log.switch_yaw))
 
 
 def write_outputs(

@@ -323,6 +323,11 @@ def compile_estimator(config: E.EstimatorConfig, n_logs: int = 1, *, chunk: int 
     _chunk_program(config, args).lower(*args).compile()
 
 
+def _n_chunks(steps_list: Sequence[Steps | core_data.StepRows], chunk: int) -> int:
+    """Time chunks of a batch: its longest log's steps in whole chunks (at least one)."""
+    return max(1, -(-max(core_data.steps_length(s) for s in steps_list) // chunk))
+
+
 class Chunk(NamedTuple):
     """One time chunk of a batch's filter (:func:`estimate_chunks`), numpy, leading axes
     (B, n) for the chunk's n steps from ``start`` (padded past a log's end).
@@ -367,8 +372,7 @@ def estimate_chunks(
     the next chunk is queued before the current one's outputs are yielded, so that it runs
     while the caller handles them (writes them).
     """
-    lengths = [core_data.steps_length(s) for s in steps_list]
-    n_chunks = max(1, -(-max(lengths) // chunk))
+    n_chunks = _n_chunks(steps_list, chunk)
     first, params, belief = _stack_batch(steps_list, params_list, chunk)
     if progress is not None:  # before the first chunk, which compiles on first use
         progress(0, n_chunks)
@@ -412,7 +416,7 @@ def estimate_steps(
                                   progress=progress, health_config=health_config)
     B = len(steps_list)
     lengths = [core_data.steps_length(s) for s in steps_list]
-    total = max(1, -(-max(lengths) // chunk)) * chunk
+    total = _n_chunks(steps_list, chunk) * chunk
     cols: list[np.ndarray] = []  # lean, health, nis_ratio (B, total, ...), filled per chunk
     for ch in estimate_chunks(steps_list, params_list, noise, config, chunk=chunk,
                               progress=progress, health_config=health_config):
@@ -451,7 +455,7 @@ def _estimate_smoothed(steps_list, params_list, noise, config, *, chunk, progres
     model = _model(config)
     B = len(steps_list)
     lengths = [core_data.steps_length(s) for s in steps_list]
-    n_chunks = max(1, -(-max(lengths) // chunk))
+    n_chunks = _n_chunks(steps_list, chunk)
     first, params, belief = _stack_batch(steps_list, params_list, chunk)
     cols: list[np.ndarray] = []  # the lean outputs (B, n_chunks * chunk, ...), filled per chunk
     fulls = []

@@ -86,17 +86,20 @@ class Poses(NamedTuple):
 
 
 def poses(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray,
-          rows: np.ndarray | None = None, start: int = 0) -> Poses:
+          rows: np.ndarray | None = None, start: int = 0,
+          yaw: np.ndarray | None = None) -> Poses:
     """The frames of the module docstring from a :class:`jaxest.io.Log`'s plan and the
     estimate (``x_V``, ``x_S`` (T, 6), ``com_position`` (T, 3) in I); with ``rows`` (n,)
     int, at those steps only (leading axis n). ``start``: the estimate's arrays hold the
-    steps from ``start`` on (``rows`` are the log's steps)."""
+    steps from ``start`` on (``rows`` are the log's steps). ``yaw``: the log's
+    :func:`world_yaw`, if already computed (a writer that goes a block at a time)."""
     def at(a: Any, shift: int = 0) -> np.ndarray:
         a = np.asarray(a, np.float64)
         return a if rows is None else a[rows - shift]
 
-    end = None if rows is None or rows.size == 0 else int(rows.max()) + 1
-    q_wI = rotations.about(2, at(world_yaw(log.switch[:end], log.switch_yaw[:end])))
+    if yaw is None:
+        yaw = world_yaw(log.switch, log.switch_yaw)
+    q_wI = rotations.about(2, at(yaw))
     x_V, x_S = at(x_V, start), at(x_S, start)
     p_wI = np.zeros((q_wI.shape[0], 3))
     p_IT = np.stack([x_S[:, 2], x_V[:, 2], 0.5 * (x_V[:, 1] + x_S[:, 1])], axis=1)
@@ -150,17 +153,19 @@ POSE_IN_FRAME_SCHEMA = _schema("foxglove.PoseInFrame", {
 
 
 def topics(log: Any, x_V: np.ndarray, x_S: np.ndarray, com_position: np.ndarray,
-           rate_hz: float = RATE_HZ, start: int = 0) -> dict[str, Topic]:
+           rate_hz: float = RATE_HZ, start: int = 0, yaw: np.ndarray | None = None
+           ) -> dict[str, Topic]:
     """``{"/foxglove/tf": ..., "/foxglove/com": ...}`` for :func:`jaxest.io.write_estimate`
     (empty with ``rate_hz`` 0). Non-finite estimates (a diverged filter) are written as they
     are (null): Foxglove then shows nothing for that step. ``start``: the estimate's arrays
     hold the log's steps ``start`` .. ``start + len(x_V)`` (a block of a filter that writes
-    as it goes), and the topics that block's messages: the same as of the whole log."""
+    as it goes), and the topics that block's messages: the same as of the whole log.
+    ``yaw``: the log's :func:`world_yaw`, if already computed (:func:`poses`)."""
     t_ns = np.asarray(log.t_ns, np.int64)
     idx = _every(t_ns, rate_hz, start, start + np.shape(x_V)[0])
     if idx.size == 0:
         return {}
-    P = poses(log, x_V, x_S, com_position, rows=idx, start=start)  # at the kept steps only
+    P = poses(log, x_V, x_S, com_position, rows=idx, start=start, yaw=yaw)  # the kept steps
     links = (("world", "I", P.world_I), ("I", "T", P.I_T), ("T", "imu", P.T_imu),
              ("T", "right_foot", P.T_right), ("T", "left_foot", P.T_left))
     times = t_ns[idx]

@@ -287,10 +287,8 @@ def _write_mcap(
     compression: str,
     chunk_size: int,
 ) -> None:
-    """Write streams interleaved in log_time order (ties: stream order) atomically."""
-    for s in streams:  # before any file is made
-        if s.t_ns.size and ((np.diff(s.t_ns) <= 0).any() or s.t_ns.min() < 0):
-            raise ValueError(f"{s.topic}: log_time must be non-negative, strictly increasing")
+    """Write streams interleaved in log_time order (ties: stream order) atomically (bad
+    times: a ValueError, and no file)."""
     with _open_mcap(path, compression, chunk_size) as out:
         out.write(streams)
         out.metadata = {k: dict(v) for k, v in metadata.items()}
