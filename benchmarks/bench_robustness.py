@@ -1,6 +1,6 @@
 """Estimates that stay right when the model is wrong: the held-out robustness benchmark.
 
-    python benchmarks/bench_robustness.py [--out bench-robust] [--set first|second] [--quick]
+    python benchmarks/bench_robustness.py [--out bench-robust] [--set first|second|third] [--quick]
 
 Simulates the held-out logs of :data:`HOLDOUT` (20 s each, seeds and scenarios that played
 no part in any design or tuning choice; listed in the README), filters every log with
@@ -80,7 +80,13 @@ SECOND: tuple[Spec, ...] = _reseeded(HOLDOUT, 20)
 on 2026-12-25 before the floor's pull (``EstimatorConfig.floor_relax``) was made the default,
 after :data:`HOLDOUT` had been used to measure the estimators of the choices before it."""
 
-SETS = {"first": HOLDOUT, "second": SECOND}
+THIRD: tuple[Spec, ...] = _reseeded(HOLDOUT, 40)
+"""A third held-out set (``--set third``): the same 18 scenarios with seeds 941-958, listed
+on 2026-12-25 before the force-sensed stance (``EstimatorConfig.ft_stance``) was chosen on
+development logs only (seeds 61-68 and 71-86), after the first two sets had measured the
+choices before it."""
+
+SETS = {"first": HOLDOUT, "second": SECOND, "third": THIRD}
 
 QUICK: tuple[Spec, ...] = (Spec("walk", 991), Spec("board", 992, kind="board"),
                            Spec("mass_1.1+inertia_2", 993, kind="parameters"))
@@ -275,7 +281,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", default="bench-robust", type=Path)
     ap.add_argument("--quick", action="store_true", help="8 s logs of 3 scenarios (smoke run)")
     ap.add_argument("--set", default="first", choices=tuple(SETS),
-                    help="the held-out set: first (seeds 901-918) or second (921-938)")
+                    help="the held-out set: first (seeds 901-918), second (921-938) "
+                         "or third (941-958)")
     args = ap.parse_args(argv)
     specs, duration = (QUICK, 8.0) if args.quick else (SETS[args.set], DURATION)
     return run(specs, duration, args.out)
