@@ -139,17 +139,25 @@ def estimate(logs: list[io.Log], config: E.EstimatorConfig):
     return steps, params, ests
 
 
-def contact_margin(config: E.EstimatorConfig, steps, params, est) -> float:
-    """[m] The largest height of a foot above its (estimated) ground over the steps where the
-    plan has it on the ground (:func:`jaxest.biped.estimator.stance_gaps`, raw gaps): 0 when
-    the model never loses the contact the plan expects. Only for KON."""
+def contact_margin(config: E.EstimatorConfig, log: io.Log, steps, params, est,
+                   by_plan: bool = False) -> float:
+    """[m] The largest height of a foot above its (estimated) ground over the steps where it
+    carries the robot: its force sensor reads more than a tenth of the robot's weight (the
+    plan's stance where the log has no force sensors) (:func:`jaxest.biped.estimator.
+    stance_gaps`, raw gaps): 0 when the model never loses a contact the robot has. Only for
+    KON. ``by_plan``: over the plan's stance, as before 2026-12-25, where a foot that lands
+    late after a push counts as lost while it is still in the air."""
     if config.model != "KON":
         return float("nan")
-    swing = np.asarray(steps.u.swing)
     x = jnp.asarray(est.mean)
     gaps = jax.vmap(lambda xx, u: E.stance_gaps(config, params, xx, u))(x, steps.u)
     gaps = np.asarray(gaps)  # (T, 4): V right, V left, S right, S left
-    stance = np.concatenate([swing < 0.2, swing < 0.2], axis=1)
+    if not by_plan and log.ft_right_mask.any() and log.ft_left_mask.any():
+        weight = float(params.biped.robot.m) * float(params.biped.robot.g)
+        loaded = np.stack([log.ft_right_force[:, 2], log.ft_left_force[:, 2]], -1) > 0.1 * weight
+    else:
+        loaded = np.asarray(steps.u.swing) < 0.2
+    stance = np.concatenate([loaded, loaded], axis=1)
     return float(np.max(np.where(stance, gaps, 0.0)))
 
 
@@ -214,7 +222,8 @@ def run(specs, duration: float, out: Path) -> dict:
                    "drift_z": [drift(lg, est.mean, 1), drift(lg, est.mean, 7)],
                    "resets": int(np.sum(est.reset)),
                    "health": pipeline.health_text(est, lg),
-                   "contact_margin": contact_margin(config, st, pr, est)}
+                   "contact_margin": contact_margin(config, lg, st, pr, est),
+                   "contact_margin_plan": contact_margin(config, lg, st, pr, est, by_plan=True)}
             row["targets"] = check(spec, row)
             results["logs"].setdefault(spec.label, {"kind": spec.kind})[label] = row
         results[f"seconds_{label}"] = seconds

@@ -130,7 +130,23 @@ def _prepare_arguments(log: io.Log, config: E.EstimatorConfig) -> dict:
         ft_right={"force": log.ft_right_force, "torque": log.ft_right_torque} if kms else None,
         ft_left={"force": log.ft_left_force, "torque": log.ft_left_torque} if kms else None,
         ft_mask=(log.ft_right_mask & log.ft_left_mask) if kms else None,
-        g=float(log.robot.get("g", 9.81)))
+        stance=_sensed_stance(log, config), g=float(log.robot.get("g", 9.81)))
+
+
+def _sensed_stance(log: io.Log, config: E.EstimatorConfig) -> np.ndarray | None:
+    """Each foot's stance from its force sensor (:func:`jaxest.biped.steps.sensed_stance`),
+    with ``config.terrain`` and ``config.ft_stance``; None without them or without any
+    force-sensor sample in the log (the plan's stance)."""
+    if not config.terrain or config.ft_stance is None or not (
+            log.ft_right_mask.any() or log.ft_left_mask.any()):
+        return None
+    robot = bparams.robot_params(log.robot)
+    weight = float(robot.m) * float(robot.g)
+    return E.sensed_stance(
+        np.stack([log.ft_right_force[:, 2], log.ft_left_force[:, 2]], -1),
+        np.stack([log.ft_right_mask, log.ft_left_mask], -1),
+        np.stack([log.right_foot_position[:, 2], log.left_foot_position[:, 2]], -1),
+        weight=weight, fraction=config.ft_stance, swing_height=config.swing_height)
 
 
 def imu_notches(log: io.Log, config: E.EstimatorConfig) -> str | None:

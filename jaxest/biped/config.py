@@ -46,6 +46,12 @@ brackets where they differ from the thesis's):
   the small error each foothold adds (on long logs the height settled 0.7 mm low without it)
   and leaves a real step alone (at 4 cm the pull is exp(-200)); None: no pull (files written
   before it, which lack the key).
+* ``ft_stance`` [0.015]: where the log has force sensors (``/ft/right``, ``/ft/left``), a
+  foot's stance-gap rows are measured while its sensor's normal force exceeds the sensor's
+  offset by this fraction of the robot's weight or 5 noise sigmas, whichever is larger
+  (:func:`~jaxest.biped.steps.sensed_stance`), instead of during the plan's stance: a foot
+  that lands late (a pushed robot still falls) or early is measured on the ground when it is
+  there. None, or a log without force sensors: the plan's stance.
 * ``sole``: where a plane's contact points (edges of the sole seen along the other axis) meet
   the ground. ``"node"`` (the thesis): at the node points' height, blind to the other plane's
   tilt; ``"centre"``: at the sole's centre line, moved by the other plane's tilt; [``"corners"``]:
@@ -106,6 +112,7 @@ class EstimatorConfig:
     ground_relax: float = 0.1
     floor_relax: float | None = 1.0
     floor_scale: float = 2e-3
+    ft_stance: float | None = 0.015
     sole: Literal["node", "centre", "corners"] = "corners"
     pads_per_point: float = 1.0
     settled_prior: bool = True
@@ -117,7 +124,7 @@ class EstimatorConfig:
         extensions; with ``overrides`` (e.g. ``meas="ACC"``)."""
         base: dict[str, Any] = dict(meas="FULL", external_force=False, imu_notch=None,
                                     switch_height=False, terrain=False, sole="node",
-                                    pads_per_point=1.0, settled_prior=False,
+                                    pads_per_point=1.0, settled_prior=False, ft_stance=None,
                                     theta=cls.theta._replace(confirm=True))
         base.update(overrides)
         return cls(**base)
@@ -191,7 +198,8 @@ def config_from_dict(d: dict) -> EstimatorConfig:
     the thesis's. Older spellings are read too: ``theta`` as the theta-method parameter (with
     ``solver``), ``imu_notch`` as the command line's ``off``/``auto``/frequencies,
     ``sole_centre`` (true: ``sole="centre"``, false: ``"node"``), a file with ``terrain`` but
-    no ``floor_relax`` as written before that pull (None); other keys (``n``, ``m``,
+    no ``floor_relax`` (or ``ft_stance``) as written before that pull (or that stance):
+    None; other keys (``n``, ``m``,
     ``source``) are ignored."""
     from jaxest.core.notch import parse_notch
 
@@ -203,6 +211,8 @@ def config_from_dict(d: dict) -> EstimatorConfig:
         kw["sole"] = "centre" if d["sole_centre"] else "node"
     if "terrain" in d and "floor_relax" not in d:  # written before the floor's pull
         kw["floor_relax"] = None
+    if "terrain" in d and "ft_stance" not in d:  # written before the force-sensed stance
+        kw["ft_stance"] = None
     for f in dataclasses.fields(EstimatorConfig):
         if f.name not in d:
             continue

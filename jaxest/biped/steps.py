@@ -71,6 +71,54 @@ def _forward_fill_index(mask: np.ndarray) -> np.ndarray:
     return np.where(filled < 0, int(np.argmax(mask)), filled)
 
 
+FT_NOISE_SIGMAS = 5.0
+"""A foot counts as loaded (:func:`sensed_stance`) only where its normal force exceeds the
+sensor's offset by at least this many of its noise sigmas."""
+
+FT_MIN_AGREEMENT = 0.8
+"""A foot's sensed stance (:func:`sensed_stance`) is used only where it agrees with the
+plan's on at least this share of the steps; otherwise the sensor is taken as unusable
+(another sign convention or unit, a dead channel) and the plan's stance stands."""
+
+
+def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
+                  weight: float, fraction: float, swing_height: float) -> np.ndarray:
+    """Which feet stand on the ground, (T, 2) bool (right, left), from the force sensors.
+
+    force_z: (T, 2) [N] each foot's normal force (``/ft/*``'s ``force[2]``, in T);
+    sampled: (T, 2) bool, True where a sample arrived; feet: (T, 2) [m] the plan's foot
+    heights; weight [N] the robot's.
+
+    Per foot, the sensor's offset and noise are the median and the scaled median absolute
+    deviation of its force while the plan has the foot in full swing (planned height at
+    least ``swing_height``; an offset of 0 and no noise where fewer than 50 such samples).
+    The foot is loaded while its last finite sample exceeds the offset by ``fraction``
+    times ``weight`` or :data:`FT_NOISE_SIGMAS` sigmas, whichever is larger. Before a
+    foot's first sample, and for a foot without any, the plan's stance (planned height below
+    a fifth of ``swing_height``, what the estimator uses without sensors); also for a foot
+    whose sensed stance agrees with the plan's on fewer than :data:`FT_MIN_AGREEMENT` of the
+    steps.
+    """
+    feet = np.asarray(feet, np.float64)
+    stance = feet < 0.2 * swing_height
+    for j in range(2):
+        f = np.asarray(force_z[:, j], np.float64)
+        ok = np.asarray(sampled[:, j], bool) & np.isfinite(f)
+        if not ok.any():
+            continue
+        air = ok & (feet[:, j] >= swing_height)
+        offset = sigma = 0.0
+        if air.sum() >= 50:
+            offset = float(np.median(f[air]))
+            sigma = 1.4826 * float(np.median(np.abs(f[air] - offset)))
+        loaded = f[_forward_fill_index(ok)] > offset + max(fraction * weight,
+                                                           FT_NOISE_SIGMAS * sigma)
+        sensed = np.where(np.cumsum(ok) > 0, loaded, stance[:, j])
+        if np.mean(sensed == stance[:, j]) >= FT_MIN_AGREEMENT:
+            stance[:, j] = sensed
+    return stance
+
+
 def _previous_sample_index(mask: np.ndarray, last: np.ndarray, hold: bool) -> np.ndarray:
     """Index of the sample before the current one: the thesis's held value of step k-1
     (``hold``) or the previous distinct sample."""
@@ -94,6 +142,7 @@ def prepare_steps(
     ft_right: dict | None = None,
     ft_left: dict | None = None,
     ft_mask: Array | None = None,
+    stance: Array | None = None,
     g: float = 9.81,
 ) -> Steps:
     """Turn a log's aligned arrays into the :class:`Steps` the estimator scans over.
@@ -103,6 +152,8 @@ def prepare_steps(
     imu:  ``orientation`` (T, 4), ``angular_velocity`` (T, 3), ``linear_acceleration`` (T, 3),
           aligned to the plan steps; ``imu_mask`` (T,) True where a new sample arrived.
     ft_right, ft_left: ``force``/``torque`` (T, 3) in T (KMS only), held between samples.
+    stance: (T, 2) bool, the steps at which each foot's stance-gap rows are measured
+            (terrain; :func:`sensed_stance`); None: the plan's stance.
     t, dt: (T,) step times and intervals [s].
 
     Each held or previous IMU sample is converted to I with the current step's torso yaw,
@@ -116,7 +167,8 @@ def prepare_steps(
     broadcast view of one row, so a 10-minute log's steps take 0.2 GB instead of 0.32.
     """
     layout = StepsLayout.of(config)
-    host, T = _host_rows(plan, imu, imu_mask, t, dt, config, ft_right, ft_left, ft_mask)
+    host, T = _host_rows(plan, imu, imu_mask, t, dt, config, ft_right, ft_left, ft_mask,
+                         stance)
     if T == 0:
         return _steps_arrays(layout, float(g), *host(0, 0))
     # One program per (layout, padded length), and one for every log longer than a block;
@@ -136,6 +188,7 @@ def prepare_step_rows(
     ft_right: dict | None = None,
     ft_left: dict | None = None,
     ft_mask: Array | None = None,
+    stance: Array | None = None,
     g: float = 9.81,
 ) -> StepRows:
     """:func:`prepare_steps` made a window of rows at a time
@@ -145,14 +198,16 @@ def prepare_step_rows(
     (:func:`~jaxest.core.data.map_rows_lazy`: the same programs, bit for bit the same rows;
     one block of up to 16384 rows held at a time)."""
     layout = StepsLayout.of(config)
-    host, T = _host_rows(plan, imu, imu_mask, t, dt, config, ft_right, ft_left, ft_mask)
+    host, T = _host_rows(plan, imu, imu_mask, t, dt, config, ft_right, ft_left, ft_mask,
+                         stance)
     return StepRows(T, map_rows_lazy(lambda h: _prepare_program(layout, float(g), *h), host, T,
                                      multiple=_PREPARE_BLOCK))
 
 
 def _host_rows(plan: dict, imu: dict, imu_mask: Array, t: Array, dt: Array,
                config: EstimatorConfig, ft_right: dict | None, ft_left: dict | None,
-               ft_mask: Array | None) -> tuple[Callable[[int, int], tuple], int]:
+               ft_mask: Array | None, stance: Array | None
+               ) -> tuple[Callable[[int, int], tuple], int]:
     """``(host, T)``: ``host(s, e)`` the prepare program's inputs of steps s .. e, gathered
     on the host (numpy), for a log of T steps (:func:`prepare_steps`' arguments)."""
     mask = np.asarray(imu_mask, bool)
@@ -183,12 +238,14 @@ def _host_rows(plan: dict, imu: dict, imu_mask: Array, t: Array, dt: Array,
     wrenches = [(ft, held_index(ft)) for ft in (ft_right, ft_left)]
     t = np.asarray(t, np.float64)
     dt = np.broadcast_to(np.asarray(dt, np.float64), mask.shape)
+    if stance is not None:
+        stance = np.asarray(stance, bool)
 
     def host(s: int, e: int) -> tuple:  # the program's inputs of steps s .. e
         held = [None if ft is None else {k: np.asarray(ft[k])[i[s:e]] for k in ("force", "torque")}
                 for ft, i in wrenches]
         return ({k: v[s:e] for k, v in plan.items()}, sample(last[s:e]), sample(prev[s:e]),
-                *held, rows[s:e], t[s:e], dt[s:e])
+                *held, rows[s:e], t[s:e], dt[s:e], None if stance is None else stance[s:e])
 
     return host, int(mask.shape[0])
 
@@ -216,11 +273,11 @@ class StepsLayout(NamedTuple):
 
 def _steps_arrays(layout: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSample,
                   prev: imu_mod.ImuSample, right: dict | None, left: dict | None,
-                  rows: Array, t: Array, dt: Array) -> Steps:
+                  rows: Array, t: Array, dt: Array, stance: Array | None = None) -> Steps:
     """The array part of :func:`prepare_steps`, one traceable function of the host's
     gathered samples: ``cur`` / ``prev`` the current and previous IMU sample of each step,
     ``right`` / ``left`` the held wrenches (or None), ``rows`` (T,) bool the steps that
-    carry a measurement."""
+    carry a measurement, ``stance`` (T, 2) bool or None (:func:`prepare_steps`)."""
     yaw = jnp.asarray(plan["torso_yaw"])
     new = imu_mod.imu_in_inertial_frame(cur, yaw, g=g, approximation=layout.imu_approximation)
     old = imu_mod.imu_in_inertial_frame(prev, yaw, g=g, approximation=layout.imu_approximation)
@@ -256,7 +313,8 @@ def _steps_arrays(layout: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSam
              imu_step.phi[:, 1], imu_step.dphi[:, 1], a[:, 0], a[:, 2]], -1))
     k = 8 if layout.meas != "FULL" else 12
     if layout.terrain:  # a foot's gap is measured while the plan has it on the ground
-        stance = feet < 0.2 * layout.swing_height
+        if stance is None:
+            stance = feet < 0.2 * layout.swing_height
         zmask = zmask.at[:, k:k + 4].set(jnp.concatenate([stance, stance], -1))
     return make_steps(z, mask=zmask, u=u, t=t, dt=dt)
 

@@ -285,6 +285,68 @@ def test_a_standing_foots_ground_is_pulled_to_the_floor_by_a_pull_that_gives_way
     assert E.config_from_dict(d).floor_relax is None
 
 
+def test_sensed_stance_follows_the_force_sensor_where_it_is_usable():
+    """``steps.sensed_stance``: a foot stands while its normal force exceeds the sensor's
+    offset (learnt in the plan's full swing) by max(fraction x weight, 5 sigma); a late and
+    an early touchdown are seen when they happen; before the first sample, for a foot
+    without samples, and for a sensor that disagrees with the plan (a dead channel), the
+    plan's stance stands."""
+    T, W = 600, 600.0
+    rng = np.random.default_rng(3)
+    feet = np.zeros((T, 2))
+    feet[100:300, 0] = 0.01  # right: swings from 100 to 300 (the plan lands it at 300)
+    feet[300:500, 1] = 0.01  # left: swings from 300 to 500
+    plan = feet < 0.2 * 0.005
+    force = 20.0 + 3.0 * rng.standard_normal((T, 2))  # offset 20 N, noise 3 N
+    force[:100, 0] += W
+    force[330:, 0] += W  # the right foot lands 30 steps late
+    force[:300, 1] += W
+    force[480:, 1] += W  # the left foot lands 20 steps early
+    force[150, 0] = 20.0 + 14.0  # under 5 sigma above the offset: noise, not a contact
+    sampled = np.ones((T, 2), bool)
+    sampled[:50, 0] = False  # the right sensor starts late
+    stance = E.sensed_stance(force, sampled, feet, weight=W, fraction=0.015, swing_height=0.005)
+    want = np.zeros((T, 2), bool)
+    want[:100, 0] = want[330:, 0] = True
+    want[:300, 1] = want[480:, 1] = True
+    np.testing.assert_array_equal(stance, want)
+    # a threshold under 5 sigma is raised to it: 0.015 W = 9 N < 15 N, so 34 N stays noise
+    assert not stance[150, 0]
+    none = E.sensed_stance(force, np.zeros((T, 2), bool), feet, weight=W, fraction=0.015,
+                           swing_height=0.005)
+    np.testing.assert_array_equal(none, plan)  # no samples: the plan's stance
+    dead = force.copy()
+    dead[:, 1] = 0.0  # a dead channel never sees the load: the plan's stance for that foot
+    stance = E.sensed_stance(dead, sampled, feet, weight=W, fraction=0.015, swing_height=0.005)
+    np.testing.assert_array_equal(stance[:, 1], plan[:, 1])
+    np.testing.assert_array_equal(stance[:, 0], want[:, 0])
+
+
+def test_the_gap_rows_are_measured_during_the_sensed_stance():
+    """The default estimator measures each foot's stance-gap rows while its force sensor
+    carries it (``ft_stance``); ``ft_stance=None``, a log without force sensors and a file
+    written before the option (None) keep the plan's stance."""
+    log = io.read_log(DATA / "walk.mcap")
+    cfg = E.EstimatorConfig()
+    gaps = slice(8, 12)
+    sensed = pipeline._sensed_stance(log, cfg)
+    mask = np.asarray(pipeline.steps_from_log(log, cfg).mask)[:, gaps]
+    np.testing.assert_array_equal(mask, np.concatenate([sensed, sensed], -1))
+    feet = np.stack([log.right_foot_position[:, 2], log.left_foot_position[:, 2]], -1)
+    plan = np.concatenate([feet < 0.2 * cfg.swing_height] * 2, -1)
+    assert 0.9 < np.mean(mask == plan) < 1.0  # the sensor moves some touchdowns
+    no_ft = log._replace(ft_right_mask=np.zeros_like(log.ft_right_mask),
+                         ft_left_mask=np.zeros_like(log.ft_left_mask))
+    off = dataclasses.replace(cfg, ft_stance=None)
+    for lg, c in ((log, off), (no_ft, cfg)):
+        np.testing.assert_array_equal(np.asarray(pipeline.steps_from_log(lg, c).mask)[:, gaps],
+                                      plan)
+    d = E.config_to_dict(cfg)
+    assert E.config_from_dict(d) == cfg
+    del d["ft_stance"]  # a tuned file written before the force-sensed stance
+    assert E.config_from_dict(d).ft_stance is None
+
+
 def test_default_estimator_on_the_board_log():
     """The 4 cm board the plan does not know (data/board.mcap): the default estimator keeps
     the height within millimetres (the thesis's: 41-78 mm on the board, README), the terrain
