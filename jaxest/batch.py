@@ -419,15 +419,14 @@ def _prepared(log: Path, target: Path, settings: Settings, warn: Callable[[str],
     """Read and prepare one log: ``(preset source, Log, StepRows, params)``, or the
     :class:`Outcome` of a refused log (bad input, named by the reader) or a failed one (a
     bug, which must not stop the batch). The reader's warnings go to ``warn``."""
-    model_kms = settings.config.model == "KMS"
     try:
-        lg = io.read_log(log, require_ft=model_kms, read_ft=model_kms)
+        lg = pipeline.read_log_for(log, settings.config)
     except (io.LogFormatError, OSError) as exc:
         return Outcome(str(log), str(target), "refused", str(exc), "", 0)
     except Exception as exc:  # noqa: BLE001  (a reader bug must not stop the batch)
         return Outcome(str(log), str(target), "failed",
                        f"{log}: error while reading ({type(exc).__name__}: {exc})", "", 0)
-    for w in lg.warnings:  # none of the force sensors' unless the model reads them
+    for w in lg.warnings:  # none of the force sensors' unless the estimator reads them
         warn(f"warning: {log.name}: {w}")
     _release_freed_memory()  # the decoded messages, before the steps are built
     try:

@@ -133,6 +133,38 @@ def _prepare_arguments(log: io.Log, config: E.EstimatorConfig) -> dict:
         stance=_sensed_stance(log, config), g=float(log.robot.get("g", 9.81)))
 
 
+def reads_force_sensors(config: E.EstimatorConfig) -> bool:
+    """Whether ``config`` uses a log's ``/ft/right`` and ``/ft/left``: KMS's inputs (which
+    need them), or the stance-gap rows' sensed stance (``ft_stance``, used where present)."""
+    return config.model == "KMS" or (config.terrain and config.ft_stance is not None)
+
+
+def read_log_for(path: str | Path, config: E.EstimatorConfig, *,
+                 require_truth: bool = False) -> io.Log:
+    """:func:`jaxest.io.read_log` of ``path`` as ``config`` needs it: the force sensors
+    decoded where it uses them (:func:`reads_force_sensors`; required for KMS), else left
+    unread. Where they serve the sensed stance only, a broken wrench message does not refuse
+    the log: it is read again without them, and its warnings say so (the plan's stance then
+    stands).
+
+    Raises:
+        jaxest.io.LogFormatError: the log breaks LOG_FORMAT.md where ``config`` needs it.
+    """
+    kms = config.model == "KMS"
+    if not reads_force_sensors(config):
+        return io.read_log(path, require_truth=require_truth, read_ft=False)
+    try:
+        return io.read_log(path, require_ft=kms, require_truth=require_truth)
+    except io.LogFormatError as exc:
+        if kms or exc.topic not in ("/ft/right", "/ft/left"):
+            raise
+        broken = exc
+    log = io.read_log(path, require_truth=require_truth, read_ft=False)
+    note = (f"{broken}; the force sensors are left unread, the stance-gap rows follow the "
+            "plan's stance")
+    return log._replace(warnings=(*log.warnings, note))
+
+
 def _sensed_stance(log: io.Log, config: E.EstimatorConfig) -> np.ndarray | None:
     """Each foot's stance from its force sensor (:func:`jaxest.biped.steps.sensed_stance`),
     with ``config.terrain`` and ``config.ft_stance``; None without them or without any

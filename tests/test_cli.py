@@ -1,6 +1,7 @@
 """The command line end to end on the sample logs: filter, plot, evaluate, exit codes."""
 
 import contextlib
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -20,20 +21,22 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 runner = CliRunner()
 
 
+def _cut_log(name: str, T: int, path: Path) -> Path:
+    """The sample log ``name``'s first T steps, rewritten as an MCAP file at ``path``."""
+    log = io.read_log(DATA / name)
+    cut = {k: (v[:T] if isinstance(v, np.ndarray) and v.shape[:1] == log.t.shape else v)
+           for k, v in log._asdict().items()}
+    cut["truth"] = {k: v[:T] for k, v in log.truth._asdict().items()}
+    io.write_log(str(path), cut, robot=log.robot, source="sim", scenario=log.scenario)
+    return path
+
+
 @pytest.fixture(scope="module")
 def short_logs(tmp_path_factory):
     """Two sample logs cut to 1 s and 0.8 s (unequal lengths), rewritten as MCAP files."""
     folder = tmp_path_factory.mktemp("logs")
-    paths = []
-    for name, T in (("walk.mcap", 500), ("curve.mcap", 400)):
-        log = io.read_log(DATA / name)
-        cut = {k: (v[:T] if isinstance(v, np.ndarray) and v.shape[:1] == log.t.shape else v)
-               for k, v in log._asdict().items()}
-        cut["truth"] = {k: v[:T] for k, v in log.truth._asdict().items()}
-        path = folder / name
-        io.write_log(str(path), cut, robot=log.robot, source="sim", scenario=log.scenario)
-        paths.append(path)
-    return paths
+    return [_cut_log(name, T, folder / name) for name, T in (("walk.mcap", 500),
+                                                             ("curve.mcap", 400))]
 
 
 def test_filter_one_log_writes_estimate_and_reports_truth_errors(short_logs, tmp_path):
@@ -104,6 +107,35 @@ def test_plot_and_evaluate(short_logs, tmp_path):
     assert row["reference"] == "zero" and row["reference_rmse"] == pytest.approx(row["truth_rms"])
     assert set(data["logs"]["walk.mcap"]) == set(STATES)
     assert data["estimator"]["estimator"] == "thesis"
+
+
+def test_filter_and_evaluate_read_the_force_sensors_the_default_estimator_uses(tmp_path):
+    """The default estimator's stance-gap rows follow the feet's force sensors
+    (``ft_stance``), so ``jaxest filter`` and ``jaxest evaluate`` read ``/ft/*`` although
+    the contact model (KON) takes no wrench: the written estimate is the one of the log
+    read whole, not the one of the plan's stance (the walk's first 2 s, two touchdowns)."""
+    path = _cut_log("walk.mcap", 1000, tmp_path / "walk.mcap")
+    log = io.read_log(path)
+    config = E.EstimatorConfig()
+    sensed = pipeline._sensed_stance(log, config)
+    feet = np.stack([log.right_foot_position[:, 2], log.left_foot_position[:, 2]], -1)
+    assert (sensed != (feet < 0.2 * config.swing_height)).any()  # the sensor moves a touchdown
+    out = tmp_path / "est.mcap"
+    r = runner.invoke(app, ["filter", str(path), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    written = pipeline.read_topics(out, ["/estimate"])["/estimate"]
+    js = tmp_path / "eval.json"
+    r = runner.invoke(app, ["evaluate", str(path), "--json", str(js)])
+    assert r.exit_code == 0, r.output
+    rmse = json.loads(js.read_text())["logs"]["walk.mcap"]["z_V"]["rmse"]
+    for c in (config, dataclasses.replace(config, ft_stance=None)):
+        est = pipeline.estimate_steps([pipeline.steps_from_log(log, c)],
+                                      [pipeline.params_from_log(log, "SIM", c)],
+                                      pipeline.noise_for("SIM", c), c)[0]
+        same = np.allclose(written["x_V"], est.mean[:, :6], rtol=1e-10, atol=1e-12)
+        z = np.sqrt(np.mean((est.mean[:, 1] - log.truth.x_V[:, 1]) ** 2))
+        assert same == (c.ft_stance is not None)
+        assert (abs(z - rmse) < 1e-12 * max(rmse, 1e-3)) == (c.ft_stance is not None)
 
 
 def test_help_explains_every_command():

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 import jaxest  # noqa: F401  (float64)
-from jaxest import io, pipeline
+from jaxest import pipeline
 from jaxest.biped import estimator as E
 from jaxest.core.paths import get_path, set_path
 from tuning import linearized as L
@@ -104,9 +104,7 @@ def frozen_r_mask(m: int, components: Sequence[int] | None, fit_r: bool) -> np.n
 def read_logs(paths: Sequence[str], config: E.EstimatorConfig, source: str | None,
               need_truth: bool):
     """Read logs (LOG_FORMAT.md) for ``config``: (logs, preset names, Steps, params) per log."""
-    kms = config.model == "KMS"
-    logs = [io.read_log(p, require_ft=kms, read_ft=kms, require_truth=need_truth)
-            for p in paths]
+    logs = [pipeline.read_log_for(p, config, require_truth=need_truth) for p in paths]
     src = [pipeline.source_preset(lg, source) for lg in logs]
     steps = [pipeline.steps_from_log(lg, config) for lg in logs]
     params = [pipeline.params_from_log(lg, s, config) for lg, s in zip(logs, src)]

@@ -155,10 +155,9 @@ def evaluate(
                                solver=solver, imu_mode=imu_mode, imu_notch=imu_notch,
                                external_force=external_force, params_path=params)
     loaded = []
-    kms = config.model == "KMS"  # the contact model (KON) reads no force sensors
     for path in logs:
         try:
-            loaded.append(io.read_log(path, require_ft=kms, read_ft=kms, require_truth=True))
+            loaded.append(pipeline.read_log_for(path, config, require_truth=True))
         except (io.LogFormatError, OSError) as exc:
             _error(f"error: {exc}")
     if not loaded:

@@ -626,6 +626,32 @@ def test_force_sensors_left_unread(tmp_path):
         jio.read_log(good, require_ft=True, read_ft=False)
 
 
+def test_each_estimator_reads_the_force_sensors_it_uses(tmp_path):
+    """``pipeline.read_log_for``: the default estimator reads /ft/* for its sensed stance,
+    ``thesis`` leaves them unread, KMS requires them; where they serve the stance only, a
+    broken wrench message does not refuse the log: it is read without them, with a warning
+    that names the message and says the plan's stance stands."""
+    from jaxest import pipeline
+    from jaxest.biped import estimator as E
+
+    robust, thesis = E.EstimatorConfig(), E.EstimatorConfig.thesis()
+    kms = E.EstimatorConfig.thesis(model="KMS")
+    good = write_raw(tmp_path / "good.mcap", basic_topics(10, truth=True))
+    assert pipeline.read_log_for(good, robust).ft_right_mask.all()
+    assert pipeline.read_log_for(good, kms).ft_left_mask.all()
+    assert not pipeline.read_log_for(good, thesis).ft_right_mask.any()
+    topics = _with(basic_topics(10, truth=True), "/ft/right", 1,
+                   wrench_msg(1, force=[1.0, "x", 3.0]))
+    bad = write_raw(tmp_path / "bad_ft.mcap", topics)
+    log = pipeline.read_log_for(bad, robust, require_truth=True)
+    assert not log.ft_right_mask.any() and not log.ft_left_mask.any()
+    (note,) = log.warnings
+    assert "/ft/right" in note and "not a number" in note and "plan's stance" in note
+    assert not pipeline.read_log_for(bad, thesis).warnings
+    with pytest.raises(LogFormatError, match="not a number"):
+        pipeline.read_log_for(bad, kms)
+
+
 @pytest.mark.parametrize("what", ["duplicated", "decreasing"])
 def test_non_increasing_log_time(tmp_path, what):
     topics = basic_topics(10)
