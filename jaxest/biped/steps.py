@@ -71,6 +71,12 @@ def _forward_fill_index(mask: np.ndarray) -> np.ndarray:
     return np.where(filled < 0, int(np.argmax(mask)), filled)
 
 
+def plan_stance(feet: Array, swing_height: float) -> Array:
+    """The plan's stance, (T, 2) bool (right, left): the planned foot height (T, 2) [m] below
+    a fifth of ``swing_height`` (numpy or jax arrays)."""
+    return feet < 0.2 * swing_height
+
+
 FT_NOISE_SIGMAS = 5.0
 """A foot counts as loaded (:func:`sensed_stance`) only where its normal force exceeds the
 sensor's offset by at least this many of its noise sigmas."""
@@ -94,13 +100,13 @@ def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
     least ``swing_height``; an offset of 0 and no noise where fewer than 50 such samples).
     The foot is loaded while its last finite sample exceeds the offset by ``fraction``
     times ``weight`` or :data:`FT_NOISE_SIGMAS` sigmas, whichever is larger. Before a
-    foot's first sample, and for a foot without any, the plan's stance (planned height below
-    a fifth of ``swing_height``, what the estimator uses without sensors); also for a foot
+    foot's first sample, and for a foot without any, the plan's stance (:func:`plan_stance`,
+    what the estimator uses without sensors); also for a foot
     whose sensed stance agrees with the plan's on fewer than :data:`FT_MIN_AGREEMENT` of the
     steps.
     """
     feet = np.asarray(feet, np.float64)
-    stance = feet < 0.2 * swing_height
+    stance = plan_stance(feet, swing_height)
     for j in range(2):
         f = np.asarray(force_z[:, j], np.float64)
         ok = np.asarray(sampled[:, j], bool) & np.isfinite(f)
@@ -312,9 +318,9 @@ def _steps_arrays(layout: StepsLayout, g: float, plan: dict, cur: imu_mod.ImuSam
             [imu_step.phi[:, 0], imu_step.dphi[:, 0], a[:, 1], a[:, 2],
              imu_step.phi[:, 1], imu_step.dphi[:, 1], a[:, 0], a[:, 2]], -1))
     k = 8 if layout.meas != "FULL" else 12
-    if layout.terrain:  # a foot's gap is measured while the plan has it on the ground
+    if layout.terrain:  # a foot's gap is measured while it stands (sensed, else planned)
         if stance is None:
-            stance = feet < 0.2 * layout.swing_height
+            stance = plan_stance(feet, layout.swing_height)
         zmask = zmask.at[:, k:k + 4].set(jnp.concatenate([stance, stance], -1))
     return make_steps(z, mask=zmask, u=u, t=t, dt=dt)
 
