@@ -83,8 +83,8 @@ sensor's offset by at least this many of its noise sigmas."""
 
 FT_MIN_AGREEMENT = 0.8
 """A foot's sensed stance (:func:`sensed_stance`) is used only where it agrees with the
-plan's on at least this share of the steps; otherwise the sensor is taken as unusable
-(another sign convention or unit, a dead channel) and the plan's stance stands."""
+plan's on at least this share of the steps; otherwise the sensor is taken as unusable (a
+dead channel, another unit or axis) and the plan's stance stands."""
 
 
 def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
@@ -99,7 +99,9 @@ def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
     deviation of its force while the plan has the foot in full swing (planned height at
     least ``swing_height``; an offset of 0 and no noise where fewer than 50 such samples).
     The foot is loaded while its last finite sample exceeds the offset by ``fraction``
-    times ``weight`` or :data:`FT_NOISE_SIGMAS` sigmas, whichever is larger. Before a
+    times ``weight`` or :data:`FT_NOISE_SIGMAS` sigmas, whichever is larger (or falls below
+    it by as much, for a sensor that reports the force on the ground instead, LOG_FORMAT.md's
+    sign reversed: the sign that agrees with the plan is taken). Before a
     foot's first sample, and for a foot without any, the plan's stance (:func:`plan_stance`,
     what the estimator uses without sensors); also for a foot
     whose sensed stance agrees with the plan's on fewer than :data:`FT_MIN_AGREEMENT` of the
@@ -117,11 +119,15 @@ def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
         if air.sum() >= 50:
             offset = float(np.median(f[air]))
             sigma = 1.4826 * float(np.median(np.abs(f[air] - offset)))
-        loaded = f[_forward_fill_index(ok)] > offset + max(fraction * weight,
-                                                           FT_NOISE_SIGMAS * sigma)
-        sensed = np.where(np.cumsum(ok) > 0, loaded, stance[:, j])
-        if np.mean(sensed == stance[:, j]) >= FT_MIN_AGREEMENT:
-            stance[:, j] = sensed
+        load = f[_forward_fill_index(ok)] - offset
+        threshold = max(fraction * weight, FT_NOISE_SIGMAS * sigma)
+        started = np.cumsum(ok) > 0
+        # the contract's sign (the force on the robot), else the ground's side of it
+        for sign in (1.0, -1.0):
+            sensed = np.where(started, sign * load > threshold, stance[:, j])
+            if np.mean(sensed == stance[:, j]) >= FT_MIN_AGREEMENT:
+                stance[:, j] = sensed
+                break
     return stance
 
 

@@ -288,9 +288,9 @@ def test_a_standing_foots_ground_is_pulled_to_the_floor_by_a_pull_that_gives_way
 def test_sensed_stance_follows_the_force_sensor_where_it_is_usable():
     """``steps.sensed_stance``: a foot stands while its normal force exceeds the sensor's
     offset (learnt in the plan's full swing) by max(fraction x weight, 5 sigma); a late and
-    an early touchdown are seen when they happen; before the first sample, for a foot
-    without samples, and for a sensor that disagrees with the plan (a dead channel), the
-    plan's stance stands."""
+    an early touchdown are seen when they happen; a sensor of the reversed sign is read
+    with it; before the first sample, for a foot without samples, and for a sensor that
+    disagrees with the plan (a dead channel), the plan's stance stands."""
     T, W = 600, 600.0
     rng = np.random.default_rng(3)
     feet = np.zeros((T, 2))
@@ -320,6 +320,10 @@ def test_sensed_stance_follows_the_force_sensor_where_it_is_usable():
     stance = E.sensed_stance(dead, sampled, feet, weight=W, fraction=0.015, swing_height=0.005)
     np.testing.assert_array_equal(stance[:, 1], plan[:, 1])
     np.testing.assert_array_equal(stance[:, 0], want[:, 0])
+    # a sensor that reports the force on the ground (the contract's sign reversed) is read so
+    flipped = E.sensed_stance(40.0 - force, sampled, feet, weight=W, fraction=0.015,
+                              swing_height=0.005)
+    np.testing.assert_array_equal(flipped, want)
 
 
 def test_the_gap_rows_are_measured_during_the_sensed_stance():
