@@ -623,13 +623,15 @@ def estimator_config(
     imu_notch: str | None = None,
     external_force: bool | None = None,
     reset: bool | None = None,
+    ft_stance: bool | None = None,
 ) -> E.EstimatorConfig:
     """The estimator a run uses, from the options every command shares (``jaxest filter``,
     ``evaluate``, ``tune``, the study): :func:`base_config` of ``estimator`` and ``tuned``,
     then every setting that is not None, in the command line's spellings: ``model`` KON|KMS,
     ``meas`` IMU|FULL|ACC (either case), ``theta`` the theta method's parameter, ``solver``
     newton|linear, ``imu_mode`` hold|mask, ``imu_notch`` off|auto|frequencies
-    (:func:`jaxest.core.notch.parse_notch`).
+    (:func:`jaxest.core.notch.parse_notch`), ``ft_stance`` on (the default estimator's
+    fraction, :class:`~jaxest.biped.config.EstimatorConfig`) or off (None: the plan's stance).
 
     Raises:
         SettingError: naming the option (an unknown estimator, a bad notch, the tuned file's
@@ -659,6 +661,8 @@ def estimator_config(
             raise SettingError(str(exc), "imu_notch") from None
     if external_force is not None:
         kw["external_force"] = bool(external_force)
+    if ft_stance is not None:
+        kw["ft_stance"] = (base.ft_stance or E.EstimatorConfig().ft_stance) if ft_stance else None
     if reset is not None:
         kw["reset"] = bool(reset)
     try:

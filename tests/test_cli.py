@@ -113,29 +113,32 @@ def test_filter_and_evaluate_read_the_force_sensors_the_default_estimator_uses(t
     """The default estimator's stance-gap rows follow the feet's force sensors
     (``ft_stance``), so ``jaxest filter`` and ``jaxest evaluate`` read ``/ft/*`` although
     the contact model (KON) takes no wrench: the written estimate is the one of the log
-    read whole, not the one of the plan's stance (the walk's first 2 s, two touchdowns)."""
+    read whole, not the one of the plan's stance (the walk's first 2 s, two touchdowns),
+    which ``--no-ft-stance`` gives."""
     path = _cut_log("walk.mcap", 1000, tmp_path / "walk.mcap")
     log = io.read_log(path)
     config = E.EstimatorConfig()
     sensed = pipeline._sensed_stance(log, config)
     feet = np.stack([log.right_foot_position[:, 2], log.left_foot_position[:, 2]], -1)
     assert (sensed != (feet < 0.2 * config.swing_height)).any()  # the sensor moves a touchdown
-    out = tmp_path / "est.mcap"
-    r = runner.invoke(app, ["filter", str(path), "-o", str(out)])
-    assert r.exit_code == 0, r.output
-    written = pipeline.read_topics(out, ["/estimate"])["/estimate"]
-    js = tmp_path / "eval.json"
-    r = runner.invoke(app, ["evaluate", str(path), "--json", str(js)])
-    assert r.exit_code == 0, r.output
-    rmse = json.loads(js.read_text())["logs"]["walk.mcap"]["z_V"]["rmse"]
+    written, rmse = {}, {}
+    for flag in ([], ["--no-ft-stance"]):  # the default, and the plan's stance
+        out, js = tmp_path / f"est{len(flag)}.mcap", tmp_path / f"eval{len(flag)}.json"
+        r = runner.invoke(app, ["filter", str(path), "-o", str(out), *flag])
+        assert r.exit_code == 0, r.output
+        written[bool(flag)] = pipeline.read_topics(out, ["/estimate"])["/estimate"]["x_V"]
+        r = runner.invoke(app, ["evaluate", str(path), "--json", str(js), *flag])
+        assert r.exit_code == 0, r.output
+        rmse[bool(flag)] = json.loads(js.read_text())["logs"]["walk.mcap"]["z_V"]["rmse"]
     for c in (config, dataclasses.replace(config, ft_stance=None)):
         est = pipeline.estimate_steps([pipeline.steps_from_log(log, c)],
                                       [pipeline.params_from_log(log, "SIM", c)],
                                       pipeline.noise_for("SIM", c), c)[0]
-        same = np.allclose(written["x_V"], est.mean[:, :6], rtol=1e-10, atol=1e-12)
         z = np.sqrt(np.mean((est.mean[:, 1] - log.truth.x_V[:, 1]) ** 2))
-        assert same == (c.ft_stance is not None)
-        assert (abs(z - rmse) < 1e-12 * max(rmse, 1e-3)) == (c.ft_stance is not None)
+        for off in (False, True):  # each run gives its own estimate and no other
+            same = np.allclose(written[off], est.mean[:, :6], rtol=1e-10, atol=1e-12)
+            assert same == (off == (c.ft_stance is None))
+            assert (abs(z - rmse[off]) < 1e-12 * rmse[off]) == (off == (c.ft_stance is None))
 
 
 def test_help_explains_every_command():
@@ -417,12 +420,13 @@ def test_tune_passes_its_imu_and_uncertainty_options_and_notches_by_default(monk
     # unset options keep the estimator's own settings (robust: notches, force states, hold)
     assert seen["estimator"] == "robust"
     assert seen["imu_notch"] is None and seen["imu_mode"] is None
-    assert seen["external_force"] is None
+    assert seen["external_force"] is None and seen["ft_stance"] is None
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--imu-notch", "off", "--imu-mode", "mask", "--external-force",
-                            "--estimator", "thesis"])
+                            "--estimator", "thesis", "--no-ft-stance"])
     assert r.exit_code == 0 and seen["imu_notch"] == "off" and seen["imu_mode"] == "mask"
     assert seen["external_force"] is True and seen["estimator"] == "thesis"
+    assert seen["ft_stance"] is False
     assert seen["model_uncertainty"] == {}
     r = runner.invoke(app, ["tune", "a.mcap", "-o", str(tmp_path / "t.json"),
                             "--model-uncertainty", "theta_S=2", "--model-uncertainty", "m=1.2"])
@@ -456,6 +460,9 @@ def test_every_command_builds_its_estimator_with_one_function():
 
     assert pipeline.estimator_config() == E.EstimatorConfig()
     assert pipeline.estimator_config("thesis", meas="acc").meas == "ACC"
+    assert pipeline.estimator_config(ft_stance=False).ft_stance is None
+    assert pipeline.estimator_config(ft_stance=True) == E.EstimatorConfig()
+    assert pipeline.estimator_config("thesis", ft_stance=True).ft_stance == 0.015
     for args, kwargs, option in [(("nope",), {}, "estimator"),
                                  ((None, {"config": {"estimator": "bogus"}}), {}, "params"),
                                  ((), {"imu_notch": "fast"}, "imu_notch"),

@@ -200,8 +200,8 @@ class TuneOptions(NamedTuple):
     tuning study (``studies.tuning_study``).
 
     The estimator (as :func:`jaxest.pipeline.estimator_config` takes it): estimator
-    ("robust" or "thesis"); model, meas, external_force, theta, solver, imu_mode, imu_notch
-    (None keeps the estimator's). theta: theta-method parameter of the transition (0: the
+    ("robust" or "thesis"); model, meas, external_force, ft_stance, theta, solver, imu_mode,
+    imu_notch (None keeps the estimator's). theta: theta-method parameter of the transition (0: the
     thesis's explicit Euler, much faster to compile); solver: "newton", or "linear" (one
     Newton iteration, :mod:`jaxest.core.theta`). imu_mode: "hold" (the thesis's re-use of
     each IMU sample at every step; the likelihood scores each sample at the step it arrived)
@@ -236,6 +236,7 @@ class TuneOptions(NamedTuple):
     model: str | None = None
     meas: str | None = None
     external_force: bool | None = None
+    ft_stance: bool | None = None
     theta: float | None = None
     solver: str | None = None
     imu_mode: str | None = None
@@ -361,6 +362,7 @@ def tune_command(
     try:
         config = pipeline.estimator_config(o.estimator, model=o.model, meas=o.meas,
                                            theta=o.theta, external_force=o.external_force,
+                                           ft_stance=o.ft_stance,
                                            imu_mode=o.imu_mode, imu_notch=o.imu_notch,
                                            solver=o.solver)
         o = o._replace(gradient=resolve_gradient(o, config))

@@ -14,6 +14,7 @@ import typer
 from jaxest.cli.common import (
     ESTIMATOR_HELP,
     EXIT_BAD_INPUT,
+    FT_STANCE_HELP,
     SOLVER_HELP,
     EstimatorChoice,
     ExportChoice,
@@ -52,6 +53,7 @@ def filter_cmd(
     imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold: re-use each IMU sample at every step until the next (both estimators), for at most 0.1 s; mask: use each sample once."),
     imu_notch: Optional[str] = typer.Option(None, help="Notch the IMU's structural resonances ahead of the filter: 'off' (thesis), 'auto' (robust: found per log), or frequencies '18,31,52' [Hz]."),
     external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="Estimate an unknown horizontal force at the COM (thesis ch. 5 extension; on in robust)."),
+    ft_stance: Optional[bool] = typer.Option(None, "--ft-stance/--no-ft-stance", help=FT_STANCE_HELP),
     reset: bool = typer.Option(False, help="Reset x and P when the COM height becomes implausible (thesis ch. 5 extension) or the filter diverges (non-finite state, covariance not positive definite)."),
     chunk: int = typer.Option(1024, help="Steps per compiled chunk (memory per log ~ chunk x 12 x 12 floats; default jaxest.pipeline.CHUNK)."),
     batch_size: int = typer.Option(8, min=1, help="Logs read, filtered and written at a time (memory ~ batch_size logs)."),
@@ -72,7 +74,8 @@ def filter_cmd(
     tuned = _load_params(params)
     config = _estimator_config(estimator, tuned, model=model, meas=meas, theta=theta,
                                solver=solver, imu_mode=imu_mode, imu_notch=imu_notch,
-                               external_force=external_force, reset=reset, params_path=params)
+                               external_force=external_force, reset=reset, ft_stance=ft_stance,
+                               params_path=params)
     settings = batch.Settings(config=config, preset=preset.value if preset else None,
                               tuned=tuned, smooth=smooth, chunk=chunk, batch_size=batch_size,
                               export=export.value if export else None)
@@ -136,6 +139,7 @@ def evaluate(
     imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold or mask."),
     imu_notch: Optional[str] = typer.Option(None, help="off, auto or '18,31,52' [Hz]."),
     external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states."),
+    ft_stance: Optional[bool] = typer.Option(None, "--ft-stance/--no-ft-stance", help=FT_STANCE_HELP),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Also write every figure to this JSON file: per log and state the RMSE, peak, the reference's RMSE and kind, the true RMS, the rates' lags."),
 ) -> None:
     """Print every state's errors versus truth, each beside a trivial reference.
@@ -153,7 +157,8 @@ def evaluate(
     tuned = _load_params(params)
     config = _estimator_config(estimator, tuned, model=model, meas=meas, theta=theta,
                                solver=solver, imu_mode=imu_mode, imu_notch=imu_notch,
-                               external_force=external_force, params_path=params)
+                               external_force=external_force, ft_stance=ft_stance,
+                               params_path=params)
     loaded = []
     for path in logs:
         try:
@@ -222,6 +227,7 @@ def tune(
     fit_r: Optional[bool] = typer.Option(None, "--fit-r/--no-fit-r", help="Fit R too, or keep the presets' R and fit Q and the rest. Default: kept, except for a likelihood under the thesis's z_full/z_acc (--estimator thesis), whose R the thesis set by hand; under robust's IMU model R is the sensors' level (docs/tuning.md measures both)."),
     imu_mode: Optional[ImuModeChoice] = typer.Option(None, help="hold (each IMU sample re-used at every step until the next; the likelihood scores it once) or mask (the filter uses each sample once). Recorded in the file; `jaxest filter --params` uses it."),
     external_force: Optional[bool] = typer.Option(None, "--external-force/--no-external-force", help="The thesis's external-force states (ch. 5; on in robust): an unknown horizontal force at the COM as a random walk, whose Q is fitted too. Recorded in the file; `jaxest filter --params` uses it."),
+    ft_stance: Optional[bool] = typer.Option(None, "--ft-stance/--no-ft-stance", help=FT_STANCE_HELP + " Recorded in the file; `jaxest filter --params` uses it."),
     model_uncertainty: Optional[List[str]] = typer.Option(None, "--model-uncertainty", help="NAME=FACTOR (repeatable), e.g. theta_S=2: also filter every training log with that model parameter times FACTOR and times 1/FACTOR, so that the fit allows for model errors of that size (names as for --model-param)."),
     imu_notch: Optional[str] = typer.Option(None, help="auto (robust's), off (thesis's) or '18,31,52' [Hz]: notch the IMU's structural resonances ahead of the filter, found per log (none found: nothing changes). The likelihood cannot fit R to a resonance. Recorded in the file; `jaxest filter --params` applies it."),
 ) -> None:
@@ -234,7 +240,8 @@ def tune(
         raise typer.BadParameter(str(exc), param_hint="--model-uncertainty")
     options = TuneOptions(
         estimator=estimator.value, model=model.value if model else None,
-        meas=meas.value if meas else None, external_force=external_force, theta=theta,
+        meas=meas.value if meas else None, external_force=external_force,
+        ft_stance=ft_stance, theta=theta,
         solver=solver.value if solver else None, imu_mode=imu_mode.value if imu_mode else None,
         imu_notch=imu_notch, objective=objective.value, kind=kind.value, fit_p0=fit_p0,
         fit_r=fit_r, model_params=tuple(model_param or ()), model_uncertainty=uncertainty,

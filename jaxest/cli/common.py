@@ -96,6 +96,9 @@ class ImuModeChoice(str, Enum):
     mask = "mask"
 
 
+FT_STANCE_HELP = ("Measure each foot's stance-gap rows while its force sensor (/ft/*) carries "
+                  "it, where the log has them (robust's default); --no-ft-stance: during the "
+                  "plan's stance.")
 ESTIMATOR_HELP = ("robust: jaxest's default (IMU measurement model, terrain, external force, "
                   "notches); thesis: the thesis's own configuration (KON, z_full, tables "
                   "F.5-F.7), which reproduces its findings. Default: the --params file's, "
@@ -149,8 +152,8 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
                       theta: float | None = None, solver: "SolverChoice | None" = None,
                       imu_mode: "ImuModeChoice | None" = None,
                       imu_notch: str | None = None, external_force: bool | None = None,
-                      reset: bool | None = None, params_path: Path | None = None
-                      ) -> "EstimatorConfig":
+                      reset: bool | None = None, ft_stance: bool | None = None,
+                      params_path: Path | None = None) -> "EstimatorConfig":
     """The estimator a command runs (:func:`jaxest.pipeline.estimator_config`: the named
     ``estimator``, else the tuned file's own configuration, else ``robust``; then every option
     that was given). Warns when the options change what the file was fitted with."""
@@ -162,7 +165,7 @@ def _estimator_config(estimator: "EstimatorChoice | None", tuned: dict | None, *
             model=model.value if model else None, meas=meas.value if meas else None,
             theta=theta, solver=solver.value if solver else None,
             imu_mode=imu_mode.value if imu_mode else None, imu_notch=imu_notch,
-            external_force=external_force, reset=reset)
+            external_force=external_force, reset=reset, ft_stance=ft_stance)
     except pipeline.SettingError as exc:
         hint: dict[str | None, str] = {"params": "--params", "imu_notch": "--imu-notch",
                                        "estimator": "--estimator"}
