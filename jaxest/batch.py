@@ -494,12 +494,15 @@ def _filter_group(group: list, source: str, settings: Settings, *, pad_to: int |
 
 
 def _metadata(g: tuple, T: int, settings: Settings) -> dict:
-    """The ``jaxest.estimate`` entries of a log's output: its fingerprint, steps, format
-    and IMU notches."""
+    """The ``jaxest.estimate`` entries of a log's output: its fingerprint, steps, format,
+    IMU notches and where the stance-gap rows' stance came from."""
     meta = {**g[5], "steps": str(T), "format": FORMAT}
     notches = pipeline.imu_notches(g[2], settings.config)
     if notches is not None:
         meta["imu_notch"] = notches
+    stance = pipeline.stance_text(g[2], settings.config)
+    if stance is not None:
+        meta["stance"] = stance
     return meta
 
 
@@ -638,6 +641,9 @@ def _finish_written(g: tuple, est: pipeline.LogEstimate, T: int, settings: Setti
     notches = pipeline.imu_notches(lg, settings.config)
     if notches is not None:
         more.append(f"  IMU notches: {notches}")
+    stance = pipeline.stance_text(lg, settings.config)
+    if stance is not None:
+        more.append(f"  stance: {stance}")
     errs = None
     if est.mean is not None:
         try:

@@ -169,6 +169,11 @@ def _sensed_stance(log: io.Log, config: E.EstimatorConfig) -> np.ndarray | None:
     """Each foot's stance from its force sensor (:func:`jaxest.biped.steps.sensed_stance`),
     with ``config.terrain`` and ``config.ft_stance``; None without them or without any
     force-sensor sample in the log (the plan's stance)."""
+    sensed = _sensed(log, config)
+    return None if sensed is None else sensed.stance
+
+
+def _sensed(log: io.Log, config: E.EstimatorConfig) -> E.SensedStance | None:
     if not config.terrain or config.ft_stance is None or not (
             log.ft_right_mask.any() or log.ft_left_mask.any()):
         return None
@@ -179,6 +184,27 @@ def _sensed_stance(log: io.Log, config: E.EstimatorConfig) -> np.ndarray | None:
         np.stack([log.ft_right_mask, log.ft_left_mask], -1),
         np.stack([log.right_foot_position[:, 2], log.left_foot_position[:, 2]], -1),
         weight=weight, fraction=config.ft_stance, swing_height=config.swing_height)
+
+
+def stance_text(log: io.Log, config: E.EstimatorConfig) -> str | None:
+    """Where the stance-gap rows' stance comes from, one line of text (the run's console
+    line and the output's metadata): ``"force sensors (right, left)"``, or per foot what
+    stood instead (e.g. ``"right: force sensor; left: plan (the sensor agrees with the plan
+    on 42 % of the steps)"``), or ``"plan (no force sensors)"``, ``"plan (ft_stance off)"``;
+    None for an estimator without the rows (no terrain)."""
+    if not config.terrain:
+        return None
+    if config.ft_stance is None:
+        return "plan (ft_stance off)"
+    sensed = _sensed(log, config)
+    if sensed is None:
+        return "plan (no force sensors)"
+    if sensed.source == ("sensor", "sensor"):
+        return "force sensors (right, left)"
+    def foot(src: str) -> str:
+        return ("force sensor" + src[6:] if src.startswith("sensor") else
+                "plan (" + src[len("plan: "):] + ")")
+    return f"right: {foot(sensed.source[0])}; left: {foot(sensed.source[1])}"
 
 
 def imu_notches(log: io.Log, config: E.EstimatorConfig) -> str | None:

@@ -9,6 +9,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from jaxest import io, pipeline
@@ -126,6 +127,11 @@ def test_filter_and_evaluate_read_the_force_sensors_the_default_estimator_uses(t
         out, js = tmp_path / f"est{len(flag)}.mcap", tmp_path / f"eval{len(flag)}.json"
         r = runner.invoke(app, ["filter", str(path), "-o", str(out), *flag])
         assert r.exit_code == 0, r.output
+        said = "plan (ft_stance off)" if flag else "force sensors (right, left)"
+        assert f"stance: {said}" in r.output
+        with open(out, "rb") as f:
+            meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+        assert meta["jaxest.estimate"]["stance"] == said
         written[bool(flag)] = pipeline.read_topics(out, ["/estimate"])["/estimate"]["x_V"]
         r = runner.invoke(app, ["evaluate", str(path), "--json", str(js), *flag])
         assert r.exit_code == 0, r.output

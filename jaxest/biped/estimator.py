@@ -44,7 +44,7 @@ from jaxest.biped.config import (  # noqa: F401  (re-exported)
 )
 from jaxest.biped.params import BipedParams
 from jaxest.biped.steps import (  # noqa: F401  (re-exported)
-    BipedInput, ImuStep, prepare_step_rows, prepare_steps, sensed_stance)
+    BipedInput, ImuStep, SensedStance, prepare_step_rows, prepare_steps, sensed_stance)
 from jaxest.core.model import StateSpaceModel
 from jaxest.core.theta import ThetaInfo, theta_step
 from jaxest.core.types import Array, Gaussian, Steps

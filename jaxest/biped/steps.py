@@ -87,8 +87,18 @@ plan's on at least this share of the steps; otherwise the sensor is taken as unu
 dead channel, another unit or axis) and the plan's stance stands."""
 
 
+class SensedStance(NamedTuple):
+    """:func:`sensed_stance`'s result: ``stance`` (T, 2) bool (right, left) and, per foot,
+    where it comes from (``source``, two texts: ``"sensor"``, ``"sensor, reversed sign"``,
+    ``"plan: no samples"`` or ``"plan: the sensor agrees with the plan on N % of the
+    steps"``)."""
+
+    stance: np.ndarray
+    source: tuple[str, str]
+
+
 def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
-                  weight: float, fraction: float, swing_height: float) -> np.ndarray:
+                  weight: float, fraction: float, swing_height: float) -> SensedStance:
     """Which feet stand on the ground, (T, 2) bool (right, left), from the force sensors.
 
     force_z: (T, 2) [N] each foot's normal force (``/ft/*``'s ``force[2]``, in T);
@@ -109,6 +119,7 @@ def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
     """
     feet = np.asarray(feet, np.float64)
     stance = plan_stance(feet, swing_height)
+    source = ["plan: no samples", "plan: no samples"]
     for j in range(2):
         f = np.asarray(force_z[:, j], np.float64)
         ok = np.asarray(sampled[:, j], bool) & np.isfinite(f)
@@ -123,12 +134,18 @@ def sensed_stance(force_z: np.ndarray, sampled: np.ndarray, feet: np.ndarray, *,
         threshold = max(fraction * weight, FT_NOISE_SIGMAS * sigma)
         started = np.cumsum(ok) > 0
         # the contract's sign (the force on the robot), else the ground's side of it
+        agreement = []
         for sign in (1.0, -1.0):
             sensed = np.where(started, sign * load > threshold, stance[:, j])
-            if np.mean(sensed == stance[:, j]) >= FT_MIN_AGREEMENT:
+            agreement.append(float(np.mean(sensed == stance[:, j])))
+            if agreement[-1] >= FT_MIN_AGREEMENT:
                 stance[:, j] = sensed
+                source[j] = "sensor" if sign > 0 else "sensor, reversed sign"
                 break
-    return stance
+        else:
+            source[j] = (f"plan: the sensor agrees with the plan on {100 * max(agreement):.0f} "
+                         "% of the steps")
+    return SensedStance(stance, (source[0], source[1]))
 
 
 def _previous_sample_index(mask: np.ndarray, last: np.ndarray, hold: bool) -> np.ndarray:

@@ -305,7 +305,9 @@ def test_sensed_stance_follows_the_force_sensor_where_it_is_usable():
     force[150, 0] = 20.0 + 14.0  # under 5 sigma above the offset: noise, not a contact
     sampled = np.ones((T, 2), bool)
     sampled[:50, 0] = False  # the right sensor starts late
-    stance = E.sensed_stance(force, sampled, feet, weight=W, fraction=0.015, swing_height=0.005)
+    stance, source = E.sensed_stance(force, sampled, feet, weight=W, fraction=0.015,
+                                     swing_height=0.005)
+    assert source == ("sensor", "sensor")
     want = np.zeros((T, 2), bool)
     want[:100, 0] = want[330:, 0] = True
     want[:300, 1] = want[480:, 1] = True
@@ -314,16 +316,21 @@ def test_sensed_stance_follows_the_force_sensor_where_it_is_usable():
     assert not stance[150, 0]
     none = E.sensed_stance(force, np.zeros((T, 2), bool), feet, weight=W, fraction=0.015,
                            swing_height=0.005)
-    np.testing.assert_array_equal(none, plan)  # no samples: the plan's stance
+    np.testing.assert_array_equal(none.stance, plan)  # no samples: the plan's stance
+    assert none.source == ("plan: no samples",) * 2
     dead = force.copy()
     dead[:, 1] = 0.0  # a dead channel never sees the load: the plan's stance for that foot
-    stance = E.sensed_stance(dead, sampled, feet, weight=W, fraction=0.015, swing_height=0.005)
+    stance, source = E.sensed_stance(dead, sampled, feet, weight=W, fraction=0.015,
+                                     swing_height=0.005)
     np.testing.assert_array_equal(stance[:, 1], plan[:, 1])
     np.testing.assert_array_equal(stance[:, 0], want[:, 0])
+    assert source[0] == "sensor"
+    assert source[1].startswith("plan: the sensor agrees with the plan on")
     # a sensor that reports the force on the ground (the contract's sign reversed) is read so
     flipped = E.sensed_stance(40.0 - force, sampled, feet, weight=W, fraction=0.015,
                               swing_height=0.005)
-    np.testing.assert_array_equal(flipped, want)
+    np.testing.assert_array_equal(flipped.stance, want)
+    assert flipped.source == ("sensor, reversed sign",) * 2
 
 
 def test_the_gap_rows_are_measured_during_the_sensed_stance():
@@ -345,6 +352,13 @@ def test_the_gap_rows_are_measured_during_the_sensed_stance():
     for lg, c in ((log, off), (no_ft, cfg)):
         np.testing.assert_array_equal(np.asarray(pipeline.steps_from_log(lg, c).mask)[:, gaps],
                                       plan)
+    assert pipeline.stance_text(log, cfg) == "force sensors (right, left)"
+    assert pipeline.stance_text(log, off) == "plan (ft_stance off)"
+    assert pipeline.stance_text(no_ft, cfg) == "plan (no force sensors)"
+    assert pipeline.stance_text(log, E.EstimatorConfig.thesis()) is None  # no gap rows
+    dead = log._replace(ft_left_force=np.zeros_like(log.ft_left_force))
+    assert pipeline.stance_text(dead, cfg).startswith(
+        "right: force sensor; left: plan (the sensor agrees with the plan on")
     d = E.config_to_dict(cfg)
     assert E.config_from_dict(d) == cfg
     del d["ft_stance"]  # a tuned file written before the force-sensed stance
