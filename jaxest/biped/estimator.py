@@ -297,10 +297,11 @@ def stance_gaps(config: EstimatorConfig, p: EstimatorParams, x: Array, u: BipedI
 
     Per plane and foot the lower of its two contact points' gaps (a soft minimum), then its
     positive part (softly, over :data:`GAP_SCALE`): 0 for a foot in contact, whatever its
-    penetration, so that only a foot the model holds in the air while the plan has it on
-    the ground is measured. Measured as 0 during the planned stance of each foot (terrain
-    only): the step that makes an unknown ground height observable at once at touchdown,
-    where the contact force, zero above the ground, has no gradient to the ground.
+    penetration, so that only a foot the model holds in the air while it stands is
+    measured. Measured as 0 during each foot's stance (terrain only; its force sensor's
+    where usable, else the plan's: :func:`~jaxest.biped.steps.sensed_stance`): the step
+    that makes an unknown ground height observable at once at touchdown, where the contact
+    force, zero above the ground, has no gradient to the ground.
     """
     uV, uS = _with_states(config, u, x, p.biped)
     return _gaps(p, x, uV, uS)
