@@ -749,8 +749,10 @@ def filter_log(
     (:func:`write_outputs`). ``compilation_cache``: turn on jaxest's compilation cache and
     stored programs (:func:`jaxest.cache.enable_compilation_cache`, as every command does)
     unless a cache folder is already set, so that a later call, in this process or the next,
-    does not compile again. Raises :class:`jaxest.io.LogFormatError` for a refused log and
-    ``ValueError`` for a bad parameter file or setting.
+    does not compile again. The log is read as the commands read it (:func:`read_log_for`:
+    the force sensors where the estimator uses them). Raises
+    :class:`jaxest.io.LogFormatError` for a refused log and ``ValueError`` for a bad
+    parameter file or setting.
     """
     import dataclasses
 
@@ -763,7 +765,7 @@ def filter_log(
     config = estimator if isinstance(estimator, E.EstimatorConfig) else \
         base_config(estimator, tuned)
     config = dataclasses.replace(config, **settings)
-    log = io.read_log(path, require_ft=config.model == "KMS")
+    log = read_log_for(path, config)
     source = source_preset(log, preset)
     steps = steps_from_log(log, config)
     est = estimate_steps([steps], [params_from_log(log, source, config, tuned)],
