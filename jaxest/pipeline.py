@@ -166,14 +166,15 @@ def read_log_for(path: str | Path, config: E.EstimatorConfig, *,
 
 
 def _sensed_stance(log: io.Log, config: E.EstimatorConfig) -> np.ndarray | None:
-    """Each foot's stance from its force sensor (:func:`jaxest.biped.steps.sensed_stance`),
-    with ``config.terrain`` and ``config.ft_stance``; None without them or without any
-    force-sensor sample in the log (the plan's stance)."""
+    """The stance array of :func:`_sensed` (what the prepared steps take), or None."""
     sensed = _sensed(log, config)
     return None if sensed is None else sensed.stance
 
 
 def _sensed(log: io.Log, config: E.EstimatorConfig) -> E.SensedStance | None:
+    """Each foot's stance from its force sensor (:func:`jaxest.biped.steps.sensed_stance`),
+    with ``config.terrain`` and ``config.ft_stance``; None without them or without any
+    force-sensor sample in the log (the plan's stance)."""
     if not config.terrain or config.ft_stance is None or not (
             log.ft_right_mask.any() or log.ft_left_mask.any()):
         return None
@@ -201,10 +202,9 @@ def stance_text(log: io.Log, config: E.EstimatorConfig) -> str | None:
         return "plan (no force sensors)"
     if sensed.source == ("sensor", "sensor"):
         return "force sensors (right, left)"
-    def foot(src: str) -> str:
-        return ("force sensor" + src[6:] if src.startswith("sensor") else
-                "plan (" + src[len("plan: "):] + ")")
-    return f"right: {foot(sensed.source[0])}; left: {foot(sensed.source[1])}"
+    right, left = (f"force {src}" if src.startswith("sensor")
+                   else f"plan ({src.removeprefix('plan: ')})" for src in sensed.source)
+    return f"right: {right}; left: {left}"
 
 
 def imu_notches(log: io.Log, config: E.EstimatorConfig) -> str | None:
